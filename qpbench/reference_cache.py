@@ -1,0 +1,142 @@
+"""Reference solutions, computed once per instance and cached on disk.
+
+The cache lives in ``RESULTS/references/<instance>.npz`` (e.g.
+``references/fig1/step_00012.npz``) with ``x``, ``y``, ``z``, the solver
+name, its three residuals and the sha256 of the instance file it belongs to;
+an entry whose hash no longer matches is recomputed. A reference is
+*accepted* only if its own primal residual, dual residual and duality gap
+(:mod:`qpbench.kkt`) are all ≤ :data:`REFERENCE_TOL`. A failed attempt is
+cached too (``accepted = False``) so that a rerun does not repeat it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import qpsolvers
+
+from qpbench import kkt
+
+logger = logging.getLogger(__name__)
+
+REFERENCE_TOL = 1e-9
+CACHE_DIR = "references"
+
+
+@dataclass
+class CachedReference:
+    """A reference solution as the runner uses it.
+
+    Attributes
+    ----------
+    x, y, z
+        Solution and multipliers (None if the reference failed).
+    solver
+        Solver that produced it ("" if none).
+    residuals
+        Its primal residual, dual residual and duality gap.
+    accepted
+        Whether all three residuals are ≤ :data:`REFERENCE_TOL`.
+    note
+        Why it was not accepted, if it was not.
+    """
+
+    x: np.ndarray | None
+    y: np.ndarray | None
+    z: np.ndarray | None
+    solver: str
+    residuals: tuple[float, float, float]
+    accepted: bool
+    note: str = ""
+
+    @property
+    def x_ref(self) -> np.ndarray | None:
+        """``x`` if accepted, else None (the accuracy metrics are then inf)."""
+        return self.x if self.accepted else None
+
+
+def _cache_path(out_dir: Path, instance: str) -> Path:
+    return Path(out_dir) / CACHE_DIR / instance
+
+
+def load_cached(out_dir: Path, instance: str, sha256: str) -> CachedReference | None:
+    """The cached reference of an instance, or None if absent or stale."""
+    path = _cache_path(out_dir, instance)
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if str(data["sha256"]) != sha256:
+                return None
+
+            def vec(key: str) -> np.ndarray | None:
+                return data[key] if bool(data[f"has_{key}"]) else None
+
+            res = data["residuals"]
+            return CachedReference(
+                x=vec("x"),
+                y=vec("y"),
+                z=vec("z"),
+                solver=str(data["solver"]),
+                residuals=(float(res[0]), float(res[1]), float(res[2])),
+                accepted=bool(data["accepted"]),
+                note=str(data["note"]),
+            )
+    except (OSError, ValueError, KeyError) as exc:
+        logger.warning("ignoring unreadable reference cache %s: %s", path, exc)
+        return None
+
+
+def store_cached(
+    out_dir: Path, instance: str, sha256: str, ref: CachedReference
+) -> None:
+    """Write a reference to the cache atomically."""
+    path = _cache_path(out_dir, instance)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays: dict[str, Any] = {
+        "sha256": np.array(sha256),
+        "solver": np.array(ref.solver),
+        "residuals": np.array(ref.residuals, dtype=float),
+        "accepted": np.array(ref.accepted),
+        "note": np.array(ref.note),
+    }
+    for key in ("x", "y", "z"):
+        value = getattr(ref, key)
+        arrays[f"has_{key}"] = np.array(value is not None)
+        arrays[key] = np.zeros(0) if value is None else np.asarray(value, dtype=float)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+    os.replace(tmp, path)
+
+
+def judge(
+    problem: qpsolvers.Problem, raw: dict[str, Any] | None, note: str = ""
+) -> CachedReference:
+    """Turn a raw reference solve (from the worker) into an accepted-or-not reference.
+
+    Parameters
+    ----------
+    problem
+        The QP.
+    raw
+        ``{"x", "y", "z", "z_box", "solver"}`` from
+        :meth:`qpbench.worker.Worker.reference`, or None if that failed.
+    note
+        Why it failed, if ``raw`` is None.
+    """
+    if raw is None:
+        return CachedReference(None, None, None, "", (kkt.INF,) * 3, False, note)
+    m = kkt.kkt_metrics(problem, raw["x"], raw["y"], raw["z"], z_box=raw.get("z_box"))
+    residuals = (m.primal_residual, m.dual_residual, m.duality_gap)
+    accepted = max(residuals) <= REFERENCE_TOL
+    if not accepted:
+        note = note or f"best residual {max(residuals):.1e} > {REFERENCE_TOL:g}"
+    return CachedReference(
+        raw["x"], raw["y"], raw["z"], raw["solver"], residuals, accepted, note
+    )

@@ -1,0 +1,289 @@
+"""The results table of ``qpbench solve`` (SPEC section 8), kill-safe.
+
+One row per (instance, solver, settings, start). Rows are appended, as they
+finish, to ``RESULTS/journal.jsonl`` (one JSON object a line, flushed after
+each row), and consolidated from time to time and at the end into
+``RESULTS/results.parquet``, written to a temporary file and renamed, so the
+Parquet file is always complete. A SIGKILL at any point leaves every finished
+row either in the Parquet file or in the journal; :func:`load_results` reads
+both, ignores a truncated last journal line, and drops duplicates (the last
+copy of a key wins). A rerun consolidates first and skips the keys present.
+
+Columns (:data:`SCHEMA`): the SPEC 8 columns, then
+
+- ``success`` (bool): status ``solved`` and all three residuals ≤ ``success_tol``;
+- ``success_tol``: ε of the settings level (1e-3 for ``default``);
+- ``time_limit`` (s): the per-call limit; statistics count a failure at this
+  value (``runtime`` keeps the measured median, null if the call never
+  returned);
+- ``n_repeats``: timed calls after the warm-up; ``runtime_min``,
+  ``runtime_max`` (s);
+- ``warm_started``: whether initial values were given (false for the first
+  step of a scenario, or if the previous step has no solution);
+- ``reference_solver`` (null if no reference was accepted);
+- ``z_box`` (always null for qpbench instances, which have no box);
+- ``error``: the error message of an ``error``/``timeout``/``crashed`` row;
+- ``dump_dir``, ``finished_at`` (UTC ISO time).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+logger = logging.getLogger(__name__)
+
+RESULTS_FILE = "results.parquet"
+JOURNAL_FILE = "journal.jsonl"
+KEY = ("instance", "solver", "settings", "start")
+STATUSES = ("solved", "not_solved", "timeout", "error", "crashed")
+
+_F = pa.float64()
+_VEC = pa.list_(pa.float64())
+
+#: Column name → Arrow type, in table order. The SPEC 8 columns come first.
+SCHEMA = pa.schema(
+    [
+        ("instance", pa.string()),
+        ("scenario", pa.string()),
+        ("step", pa.int64()),
+        ("n", pa.int64()),
+        ("n_eq", pa.int64()),
+        ("n_ineq", pa.int64()),
+        ("solver", pa.string()),
+        ("settings", pa.string()),
+        ("start", pa.string()),
+        ("found", pa.bool_()),
+        ("status", pa.string()),
+        ("runtime", _F),
+        ("solver_time", _F),
+        ("iterations", _F),
+        ("primal_residual", _F),
+        ("dual_residual", _F),
+        ("duality_gap", _F),
+        ("x_error", _F),
+        ("obj_rel_error", _F),
+        ("x", _VEC),
+        ("y", _VEC),
+        ("z", _VEC),
+        ("success", pa.bool_()),
+        ("success_tol", _F),
+        ("time_limit", _F),
+        ("n_repeats", pa.int64()),
+        ("runtime_min", _F),
+        ("runtime_max", _F),
+        ("warm_started", pa.bool_()),
+        ("reference_solver", pa.string()),
+        ("z_box", _VEC),
+        ("error", pa.string()),
+        ("dump_dir", pa.string()),
+        ("finished_at", pa.string()),
+    ]
+)
+
+SPEC_COLUMNS = tuple(SCHEMA.names[: SCHEMA.get_field_index("z") + 1])
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return [float(v) for v in value.reshape(-1)]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _empty_table() -> pa.Table:
+    return SCHEMA.empty_table()
+
+
+def _table_from_rows(rows: list[dict[str, Any]]) -> pa.Table:
+    clean = [{name: row.get(name) for name in SCHEMA.names} for row in rows]
+    return pa.Table.from_pylist(clean, schema=SCHEMA)
+
+
+def read_journal(path: Path) -> list[dict[str, Any]]:
+    """Rows of a journal file; a truncated or corrupt line is skipped."""
+    rows: list[dict[str, Any]] = []
+    if not path.exists():
+        return rows
+    with open(path, encoding="utf-8") as f:
+        for lineno, line in enumerate(f, 1):
+            if not line.endswith("\n"):
+                logger.warning("%s:%d: truncated last line ignored", path, lineno)
+                break
+            try:
+                row = json.loads(line)
+            except ValueError:
+                logger.warning("%s:%d: corrupt line ignored", path, lineno)
+                continue
+            if isinstance(row, dict):
+                rows.append(row)
+    return rows
+
+
+def _dedupe(table: pa.Table) -> pa.Table:
+    if table.num_rows == 0:
+        return table
+    keys = pd.DataFrame({k: table.column(k).to_pylist() for k in KEY})
+    keep = ~keys.duplicated(keep="last")
+    if bool(keep.all()):
+        return table
+    return table.filter(pa.array(keep.to_numpy()))
+
+
+def _read_table(out_dir: Path) -> pa.Table:
+    parts = []
+    parquet_path = out_dir / RESULTS_FILE
+    if parquet_path.exists():
+        parts.append(pq.read_table(parquet_path).select(SCHEMA.names).cast(SCHEMA))
+    journal = read_journal(out_dir / JOURNAL_FILE)
+    if journal:
+        parts.append(_table_from_rows(journal))
+    if not parts:
+        return _empty_table()
+    return _dedupe(pa.concat_tables(parts))
+
+
+def load_results(out_dir: Path | str) -> pd.DataFrame:
+    """All finished rows of a results directory (Parquet file plus journal).
+
+    Parameters
+    ----------
+    out_dir
+        The ``--out`` directory of ``qpbench solve``.
+
+    Returns
+    -------
+    :
+        One row per key, columns as :data:`SCHEMA`; list columns hold
+        ``numpy`` arrays or None.
+    """
+    return _read_table(Path(out_dir)).to_pandas()
+
+
+def check_schema(df: pd.DataFrame) -> None:
+    """Check that a results table has the SPEC 8 columns and valid values.
+
+    Raises
+    ------
+    ValueError
+        Naming the missing column, the bad value or the duplicated key.
+    """
+    missing = [c for c in SPEC_COLUMNS if c not in df.columns]
+    if missing:
+        raise ValueError(f"results table lacks columns {missing}")
+    bad = set(df["settings"]) - {"default", "low", "mid", "high"}
+    if bad:
+        raise ValueError(f"unknown settings levels {sorted(bad)}")
+    bad = set(df["start"]) - {"cold", "warm"}
+    if bad:
+        raise ValueError(f"unknown start values {sorted(bad)}")
+    bad = set(df["status"]) - set(STATUSES)
+    if bad:
+        raise ValueError(f"unknown status values {sorted(bad)}")
+    dup = df.duplicated(list(KEY))
+    if dup.any():
+        raise ValueError(
+            f"{int(dup.sum())} duplicated (instance, solver, settings, start) rows"
+        )
+    for col in (
+        "primal_residual",
+        "dual_residual",
+        "duality_gap",
+        "x_error",
+        "obj_rel_error",
+    ):
+        values = df[col].to_numpy(dtype=float)
+        if np.any(np.isnan(values)) or np.any(values < 0):
+            raise ValueError(f"column {col} has NaN or negative values")
+
+
+class ResultsStore:
+    """Append-only writer of a results directory.
+
+    Parameters
+    ----------
+    out_dir
+        Directory of ``results.parquet`` and ``journal.jsonl`` (created).
+    """
+
+    def __init__(self, out_dir: Path | str) -> None:
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.parquet_path = self.out_dir / RESULTS_FILE
+        self.journal_path = self.out_dir / JOURNAL_FILE
+        self.consolidate()  # fold a previous run's journal in
+        table = pq.read_table(self.parquet_path) if self.parquet_path.exists() else None
+        self._keys: set[tuple[str, str, str, str]] = set()
+        self.n_existing = 0
+        if table is not None:
+            cols = [table.column(k).to_pylist() for k in KEY]
+            self._keys = set(zip(*cols, strict=True))
+            self.n_existing = table.num_rows
+        self._journal = open(self.journal_path, "a", encoding="utf-8")  # noqa: SIM115
+        self._pending = 0
+
+    def __enter__(self) -> ResultsStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def has(self, key: tuple[str, str, str, str]) -> bool:
+        """Whether a row with this key is already stored."""
+        return key in self._keys
+
+    def existing(self, columns: Iterable[str]) -> pd.DataFrame:
+        """The stored rows (Parquet file and journal), restricted to ``columns``."""
+        return _read_table(self.out_dir).select(list(columns)).to_pandas()
+
+    def append(self, row: dict[str, Any]) -> None:
+        """Write one finished row to the journal (flushed immediately)."""
+        unknown = set(row) - set(SCHEMA.names)
+        if unknown:
+            raise ValueError(f"unknown result columns {sorted(unknown)}")
+        record = {k: _jsonable(v) for k, v in row.items()}
+        for k, v in record.items():
+            if isinstance(v, float) and math.isnan(v):
+                record[k] = None
+        self._journal.write(json.dumps(record, allow_nan=True) + "\n")
+        self._journal.flush()
+        self._keys.add(tuple(str(row[k]) for k in KEY))  # type: ignore[arg-type]
+        self._pending += 1
+
+    def consolidate(self) -> int:
+        """Fold the journal into ``results.parquet`` atomically; return row count."""
+        journal = getattr(self, "_journal", None)
+        if journal is not None:
+            journal.flush()
+        table = _read_table(self.out_dir)
+        tmp = self.parquet_path.with_suffix(".parquet.tmp")
+        pq.write_table(table, tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, self.parquet_path)
+        # The rows are now in the Parquet file: empty the journal. A kill
+        # before this point only leaves duplicates, which readers drop.
+        if journal is not None:
+            journal.truncate(0)
+            journal.seek(0)
+        else:
+            open(self.journal_path, "w").close()
+        self._pending = 0
+        return table.num_rows
+
+    def close(self) -> None:
+        """Consolidate and close the journal."""
+        if not self._journal.closed:
+            self.consolidate()
+            self._journal.close()

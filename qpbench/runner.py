@@ -1,0 +1,534 @@
+"""``qpbench solve``: every instance × solver × settings level × start.
+
+Usage::
+
+    qpbench solve DIR... [--solvers S...] [--settings L...] [--start cold warm]
+                  [--repeats R] [--out RESULTS] [--time-limit S]
+
+For each instance file of each dump directory (``DIR/<scenario>/step_*.npz``)
+and each requested solver and settings level, the QP is solved cold, and, for
+solvers that take initial values, warm-started from the previous step's
+cold-start solution by the same solver at the same level. Each timed entry is
+the median of ``R`` calls after one untimed warm-up, measured in a worker
+process (:mod:`qpbench.worker`) that is restarted if a solver crashes it.
+The metrics (:mod:`qpbench.kkt`) are computed against a reference solution
+computed once per instance and cached (:mod:`qpbench.reference_cache`). Rows
+go to ``RESULTS/results.parquet`` (:mod:`qpbench.results`) as they finish;
+rerunning the same command resumes.
+
+Exit status:
+
+- 0: every valid instance was run (solver failures are results, not errors);
+- 1: nothing could be run (no instance file found, or no requested solver
+  installed);
+- 2: bad command line, or some instance files were invalid and skipped (each
+  is named on stderr with the reason; the others were solved);
+- 130: interrupted (Ctrl-C or SIGTERM); the finished rows are kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import signal
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qpbench import instances, kkt, reference_cache
+from qpbench.errors import InstanceError
+from qpbench.results import ResultsStore
+from qpbench.solver_settings import LEVELS, SOLVERS, SolverInfo, custom_solver_info
+from qpbench.worker import (
+    SolveOutcome,
+    SolveTask,
+    TaskError,
+    Worker,
+    WorkerDiedError,
+    _load_function,
+    register_qpbench_solvers,
+    split_spec,
+)
+
+logger = logging.getLogger(__name__)
+
+EXIT_OK = 0
+EXIT_NOTHING = 1
+EXIT_SKIPPED = 2
+EXIT_INTERRUPTED = 130
+
+DEFAULT_REPEATS = 3
+DEFAULT_TIME_LIMIT = 10.0
+CONSOLIDATE_EVERY = 30.0  # s
+
+
+@dataclass(frozen=True)
+class SolverChoice:
+    """A solver to run: results name, worker spec and registry entry."""
+
+    name: str
+    spec: str
+    info: SolverInfo
+
+
+@dataclass
+class RunSummary:
+    """Counts reported at the end of a run."""
+
+    new_rows: Counter[str] = field(default_factory=Counter)
+    present_rows: int = 0
+    invalid: list[tuple[str, str]] = field(default_factory=list)
+    skipped_solvers: list[tuple[str, str]] = field(default_factory=list)
+    reference_failures: int = 0
+    interrupted: bool = False
+
+    def line(self, out: Path, seconds: float) -> str:
+        """One-line human summary."""
+        total = sum(self.new_rows.values())
+        detail = (
+            ", ".join(f"{k} {v}" for k, v in sorted(self.new_rows.items())) or "none"
+        )
+        parts = [
+            f"{total} new rows ({detail})",
+            f"{self.present_rows} already present",
+            f"{len(self.invalid)} invalid instance files skipped",
+        ]
+        if self.reference_failures:
+            parts.append(
+                f"{self.reference_failures} instances without accepted reference"
+            )
+        status = "interrupted" if self.interrupted else "done"
+        return (
+            f"qpbench solve {status} in {seconds:.1f} s: "
+            + "; ".join(parts)
+            + f" -> {out}"
+        )
+
+
+def _split_list(values: list[str]) -> list[str]:
+    out: list[str] = []
+    for value in values:
+        out.extend(v for v in value.split(",") if v)
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``qpbench solve`` arguments to a parser (for the CLI's subcommand)."""
+    parser.add_argument(
+        "dirs", nargs="+", type=Path, metavar="DIR", help="dump directories"
+    )
+    parser.add_argument(
+        "--solvers",
+        nargs="+",
+        default=list(SOLVERS),
+        metavar="S",
+        help=(
+            f"solvers (default: {' '.join(SOLVERS)}); also [name=]module:function "
+            "or [name=]file.py:function for a qpsolvers-style solve function"
+        ),
+    )
+    parser.add_argument(
+        "--settings",
+        nargs="+",
+        default=list(LEVELS),
+        metavar="L",
+        help=f"settings levels (default: {' '.join(LEVELS)})",
+    )
+    parser.add_argument(
+        "--start",
+        nargs="+",
+        default=["cold", "warm"],
+        metavar="START",
+        help="cold and/or warm (default: both)",
+    )
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=DEFAULT_REPEATS,
+        metavar="R",
+        help=(
+            "timed calls after one warm-up; runtime is their median "
+            f"(default {DEFAULT_REPEATS})"
+        ),
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results"),
+        metavar="RESULTS",
+        help="results directory",
+    )
+    parser.add_argument(
+        "--time-limit",
+        type=float,
+        default=DEFAULT_TIME_LIMIT,
+        metavar="S",
+        help=f"limit on each solver call, in s (default {DEFAULT_TIME_LIMIT:g})",
+    )
+    parser.add_argument(
+        "--reference-time-limit",
+        type=float,
+        default=120.0,
+        metavar="S",
+        help="limit on each reference solve, in s (default 120)",
+    )
+    parser.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        metavar="K",
+        help="only the first K steps of each scenario",
+    )
+    parser.add_argument(
+        "-v", "--verbose", action="store_true", help="log progress details"
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The stand-alone parser of ``qpbench solve``."""
+    parser = argparse.ArgumentParser(
+        prog="qpbench solve",
+        description="Benchmark QP solvers on dumped RHC instances.",
+        epilog=(
+            "exit status: 0 ok; 1 nothing to run; 2 bad arguments or invalid "
+            "instance files skipped; 130 interrupted"
+        ),
+    )
+    add_arguments(parser)
+    return parser
+
+
+def resolve_solvers(
+    names: list[str], parser: argparse.ArgumentParser, summary: RunSummary
+) -> list[SolverChoice]:
+    """Map solver names to choices; unknown names are a usage error."""
+    import qpsolvers
+
+    register_qpbench_solvers()
+    choices: list[SolverChoice] = []
+    for spec in _split_list(names):
+        name, target = split_spec(spec)
+        if target is not None:
+            try:
+                _load_function(target)
+            except (ImportError, AttributeError, OSError, SyntaxError) as exc:
+                parser.error(f"cannot load solver {spec!r}: {exc}")
+            choices.append(SolverChoice(name, spec, custom_solver_info(name)))
+        elif name not in SOLVERS:
+            parser.error(f"unknown solver {name!r} (known: {', '.join(SOLVERS)})")
+        elif name not in qpsolvers.available_solvers:
+            summary.skipped_solvers.append((name, "not installed"))
+        else:
+            choices.append(SolverChoice(name, name, SOLVERS[name]))
+    return choices
+
+
+@dataclass
+class _Instance:
+    ref: instances.InstanceRef
+    sha256: str
+    n: int
+    n_eq: int
+    n_ineq: int
+
+
+def _wanted_keys(
+    solvers: list[SolverChoice],
+    levels: list[str],
+    starts: list[str],
+) -> list[tuple[SolverChoice, str, str]]:
+    return [
+        (s, level, start)
+        for s in solvers
+        for level in levels
+        for start in starts
+        if start == "cold" or s.info.warm_start
+    ]
+
+
+def _initvals_from_store(
+    store: ResultsStore,
+) -> dict[tuple[str, str, str, int], np.ndarray]:
+    """Cold-start solutions already stored, keyed (scenario, solver, settings, step)."""
+    df = store.existing(
+        ["scenario", "step", "solver", "settings", "start", "found", "x"]
+    )
+    df = df[(df["start"] == "cold") & df["found"].fillna(False).astype(bool)]
+    return {
+        (r.scenario, r.solver, r.settings, int(r.step)): np.asarray(r.x, dtype=float)
+        for r in df.itertuples()
+        if r.x is not None
+    }
+
+
+def _make_row(
+    inst: _Instance,
+    solver: SolverChoice,
+    level: str,
+    start: str,
+    outcome: SolveOutcome,
+    metrics: kkt.KKTMetrics,
+    ref: reference_cache.CachedReference,
+    task: SolveTask,
+    warm_started: bool,
+) -> dict[str, Any]:
+    tol = LEVELS[level].success_tol
+    success = outcome.status == "solved" and outcome.found and metrics.within(tol)
+    return {
+        "instance": inst.ref.name,
+        "scenario": inst.ref.scenario,
+        "step": inst.ref.step,
+        "n": inst.n,
+        "n_eq": inst.n_eq,
+        "n_ineq": inst.n_ineq,
+        "solver": solver.name,
+        "settings": level,
+        "start": start,
+        "found": outcome.found,
+        "status": outcome.status,
+        "runtime": outcome.runtime,
+        "solver_time": outcome.solver_time,
+        "iterations": outcome.iterations,
+        **metrics.as_dict(),
+        "x": outcome.x,
+        "y": outcome.y,
+        "z": outcome.z,
+        "success": bool(success),
+        "success_tol": tol,
+        "time_limit": task.time_limit,
+        "n_repeats": task.repeats,
+        "runtime_min": min(outcome.runtimes) if outcome.runtimes else None,
+        "runtime_max": max(outcome.runtimes) if outcome.runtimes else None,
+        "warm_started": warm_started,
+        "reference_solver": ref.solver if ref.accepted else None,
+        "z_box": outcome.z_box
+        if outcome.z_box is not None and outcome.z_box.size
+        else None,
+        "error": outcome.error,
+        "dump_dir": str(inst.ref.dump_dir),
+        "finished_at": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+
+
+def _reference(
+    worker: Worker, inst: _Instance, problem: Any, out: Path, time_limit: float
+) -> reference_cache.CachedReference:
+    cached = reference_cache.load_cached(out, inst.ref.name, inst.sha256)
+    if cached is not None:
+        return cached
+    try:
+        raw = worker.reference(str(inst.ref.path), time_limit)
+        ref = reference_cache.judge(problem, raw)
+    except (WorkerDiedError, TaskError) as exc:
+        ref = reference_cache.judge(problem, None, note=f"reference failed: {exc}")
+    if not ref.accepted:
+        logger.warning("%s: no accepted reference (%s)", inst.ref.name, ref.note)
+    reference_cache.store_cached(out, inst.ref.name, inst.sha256, ref)
+    return ref
+
+
+def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """Run ``qpbench solve`` with parsed arguments; return the exit status."""
+    from tqdm import tqdm
+
+    started = time.perf_counter()
+    summary = RunSummary()
+    levels = _split_list(args.settings)
+    starts = _split_list(args.start)
+    for level in levels:
+        if level not in LEVELS:
+            parser.error(
+                f"unknown settings level {level!r} (known: {', '.join(LEVELS)})"
+            )
+    for start in starts:
+        if start not in ("cold", "warm"):
+            parser.error(f"unknown start {start!r} (known: cold, warm)")
+    if args.repeats < 1:
+        parser.error("--repeats must be at least 1")
+    if not args.time_limit > 0:
+        parser.error("--time-limit must be positive")
+    solvers = resolve_solvers(args.solvers, parser, summary)
+    for name, reason in summary.skipped_solvers:
+        print(f"qpbench solve: skipping solver {name}: {reason}", file=sys.stderr)
+    if not solvers:
+        print("qpbench solve: no requested solver is installed", file=sys.stderr)
+        return EXIT_NOTHING
+
+    # Find instances; a duplicate relative name across dump dirs is skipped.
+    refs: list[instances.InstanceRef] = []
+    seen: set[str] = set()
+    for d in args.dirs:
+        if not Path(d).is_dir():
+            print(f"qpbench solve: {d}: not a directory", file=sys.stderr)
+            summary.invalid.append((str(d), "not a directory"))
+            continue
+        found = instances.discover(d)
+        if args.max_steps is not None:
+            found = [r for r in found if r.step < args.max_steps]
+        for r in found:
+            if r.name in seen:
+                summary.invalid.append(
+                    (str(r.path), f"duplicate instance name {r.name}")
+                )
+                continue
+            seen.add(r.name)
+            refs.append(r)
+    if not refs:
+        for path, reason in summary.invalid:
+            print(f"qpbench solve: skipped {path}: {reason}", file=sys.stderr)
+        print("qpbench solve: no instance files found", file=sys.stderr)
+        return EXIT_NOTHING
+
+    out: Path = args.out
+    store = ResultsStore(out)
+    plan: list[tuple[_Instance, list[tuple[SolverChoice, str, str]]]] = []
+    n_tasks = 0
+    for r in refs:
+        wanted = _wanted_keys(solvers, levels, starts)
+        todo = [w for w in wanted if not store.has((r.name, w[0].name, w[1], w[2]))]
+        summary.present_rows += len(wanted) - len(todo)
+        if not todo:
+            continue
+        try:
+            loaded = instances.read(r.path)
+            expected = instances.manifest_hashes(r.path.parent).get(r.path.name)
+            sha = instances.sha256_of(r.path)
+            if expected is not None and expected != sha:
+                raise InstanceError(r.path, "sha256 differs from manifest.json")
+        except InstanceError as exc:
+            summary.invalid.append((r.name, exc.reason))
+            print(f"qpbench solve: skipped {r.name}: {exc.reason}", file=sys.stderr)
+            continue
+        n, n_eq, n_ineq = instances.sizes(loaded.problem)
+        plan.append((_Instance(r, sha, n, n_eq, n_ineq), todo))
+        n_tasks += len(todo)
+
+    resume_x = (
+        _initvals_from_store(store) if store.n_existing and "warm" in starts else {}
+    )
+    prev: dict[tuple[str, str, str], tuple[int, np.ndarray]] = {}
+    last_consolidation = time.monotonic()
+    worker = Worker()
+    bar = tqdm(total=n_tasks, desc="qpbench solve", unit="solve", disable=None)
+    try:
+        for inst, todo in plan:
+            problem = instances.read(inst.ref.path).problem
+            ref = _reference(worker, inst, problem, out, args.reference_time_limit)
+            if not ref.accepted:
+                summary.reference_failures += 1
+            # Cold rows first, so that warm rows of the next step can use them.
+            todo.sort(key=lambda w: (w[0].name, w[1], w[2] != "cold"))
+            for solver, level, start in todo:
+                chain = (inst.ref.scenario, solver.name, level)
+                initvals = None
+                if start == "warm":
+                    step_prev = inst.ref.step - 1
+                    if chain in prev and prev[chain][0] == step_prev:
+                        initvals = prev[chain][1]
+                    else:
+                        initvals = resume_x.get((*chain, step_prev))
+                task = SolveTask(
+                    path=str(inst.ref.path),
+                    solver=solver.spec,
+                    options=solver.info.settings(LEVELS[level]),
+                    initvals=initvals,
+                    repeats=args.repeats,
+                    sparse=solver.info.sparse,
+                    time_limit=args.time_limit,
+                )
+                outcome = worker.solve(task)
+                metrics = kkt.kkt_metrics(
+                    problem, outcome.x, outcome.y, outcome.z, ref.x_ref, outcome.z_box
+                )
+                row = _make_row(
+                    inst,
+                    solver,
+                    level,
+                    start,
+                    outcome,
+                    metrics,
+                    ref,
+                    task,
+                    initvals is not None,
+                )
+                store.append(row)
+                summary.new_rows[outcome.status] += 1
+                if start == "cold" and outcome.found and outcome.x is not None:
+                    prev[chain] = (inst.ref.step, outcome.x)
+                if outcome.status in ("error", "crashed", "timeout"):
+                    logger.info(
+                        "%s %s %s %s: %s (%s)",
+                        inst.ref.name,
+                        solver.name,
+                        level,
+                        start,
+                        outcome.status,
+                        outcome.error,
+                    )
+                bar.update(1)
+            if time.monotonic() - last_consolidation > CONSOLIDATE_EVERY:
+                store.consolidate()
+                last_consolidation = time.monotonic()
+            # previous-step solutions of older steps are no longer needed
+            stale = [
+                k
+                for k in resume_x
+                if k[0] == inst.ref.scenario and k[3] < inst.ref.step - 1
+            ]
+            for key in stale:
+                del resume_x[key]
+    except KeyboardInterrupt:
+        summary.interrupted = True
+    finally:
+        bar.close()
+        worker.close()
+        store.close()
+    print(summary.line(out / "results.parquet", time.perf_counter() - started))
+    if summary.interrupted:
+        return EXIT_INTERRUPTED
+    return EXIT_SKIPPED if summary.invalid else EXIT_OK
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``qpbench solve``.
+
+    Parameters
+    ----------
+    argv
+        Arguments after ``solve`` (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    :
+        Exit status (see module docstring).
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not logging.getLogger().handlers:
+        logging.basicConfig(
+            level=logging.INFO if args.verbose else logging.WARNING,
+            format="%(levelname)s %(name)s: %(message)s",
+        )
+    previous = signal.getsignal(signal.SIGTERM)
+    with contextlib.suppress(ValueError):  # not in the main thread
+        signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        return run(args, parser)
+    finally:
+        with contextlib.suppress(ValueError, TypeError):
+            signal.signal(signal.SIGTERM, previous)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

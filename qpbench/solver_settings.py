@@ -1,0 +1,265 @@
+"""Settings levels and the per-solver registry used by ``qpbench solve``.
+
+One table, :data:`SOLVERS`, says for each solver how an absolute tolerance is
+spelled in its own options, whether it takes initial values (warm start),
+whether it wants sparse matrices, and where it reports its own time and
+iteration count. One adapter (:mod:`qpbench.worker`) calls every solver the
+same way through ``qpsolvers``' solve-function table.
+
+Settings levels (SPEC section 6):
+
+========== ============== ============================ ==================
+level      tolerance ε    solver options               judged at
+========== ============== ============================ ==================
+default    none           solver's own defaults        1e-3
+low        1e-3           absolute tol ε, relative 0   1e-3
+mid        1e-6           absolute tol ε, relative 0   1e-6
+high       1e-9           absolute tol ε, relative 0   1e-9
+========== ============== ============================ ==================
+
+Per-solver mapping of ε (names checked against qpsolvers 4.13 and each
+solver's documentation; same choices as qpbenchmark's ``SolverSettings``):
+
+- osqp: ``eps_abs=ε, eps_rel=0``.
+- clarabel: ``tol_gap_abs=ε, tol_gap_rel=0, tol_feas=ε``. Clarabel has no
+  purely absolute feasibility tolerance: ``tol_feas`` is scaled by the data
+  norms, so at a given ε it may stop a little short of ε in our ∞-norm terms.
+- proxqp: ``eps_abs=ε, eps_rel=0, check_duality_gap=True,
+  eps_duality_gap_abs=ε, eps_duality_gap_rel=0``.
+- piqp: ``eps_abs=ε, eps_rel=0, check_duality_gap=True,
+  eps_duality_gap_abs=ε, eps_duality_gap_rel=0``.
+- daqp: ``primal_tol=ε, dual_tol=ε`` (an active-set method: it has no
+  relative tolerance).
+- quadprog: no tolerance option at all. It runs with the same (default)
+  settings at every level; only the tolerance it is judged at changes.
+- rnn, dnn (qpbench's neural-dynamics solvers): ``eps_abs=ε, eps_rel=0``.
+
+proxqp and piqp also get ``compute_timings=True`` at every level, so that
+their own run time can be kept; it does not change their iterations.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SettingsLevel:
+    """An accuracy level of the benchmark.
+
+    Attributes
+    ----------
+    name
+        ``default``, ``low``, ``mid`` or ``high``.
+    eps_abs
+        Absolute tolerance given to the solver, or None for its own defaults.
+    success_tol
+        Tolerance ε at which a solution is judged: success means the solver
+        says found and all three KKT residuals are ≤ ε.
+    """
+
+    name: str
+    eps_abs: float | None
+    success_tol: float
+
+
+LEVELS: dict[str, SettingsLevel] = {
+    "default": SettingsLevel("default", None, 1e-3),
+    "low": SettingsLevel("low", 1e-3, 1e-3),
+    "mid": SettingsLevel("mid", 1e-6, 1e-6),
+    "high": SettingsLevel("high", 1e-9, 1e-9),
+}
+
+
+def _eps_abs_rel(eps: float) -> dict[str, Any]:
+    return {"eps_abs": eps, "eps_rel": 0.0}
+
+
+def _with_gap(eps: float) -> dict[str, Any]:
+    return {
+        "eps_abs": eps,
+        "eps_rel": 0.0,
+        "check_duality_gap": True,
+        "eps_duality_gap_abs": eps,
+        "eps_duality_gap_rel": 0.0,
+    }
+
+
+def _clarabel(eps: float) -> dict[str, Any]:
+    return {"tol_gap_abs": eps, "tol_gap_rel": 0.0, "tol_feas": eps}
+
+
+def _daqp(eps: float) -> dict[str, Any]:
+    return {"primal_tol": eps, "dual_tol": eps}
+
+
+def _no_tolerance(eps: float) -> dict[str, Any]:
+    return {}
+
+
+def _info_attr(name: str, scale: float = 1.0) -> Callable[[dict], float | None]:
+    """Read ``extras["info"].<name>`` times ``scale``, or None."""
+
+    def read(extras: dict) -> float | None:
+        info = extras.get("info")
+        value = getattr(info, name, None)
+        if value is None:
+            return None
+        try:
+            return float(value) * scale
+        except (TypeError, ValueError):
+            return None
+
+    return read
+
+
+def _extras_key(name: str) -> Callable[[dict], float | None]:
+    def read(extras: dict) -> float | None:
+        value = extras.get(name)
+        if value is None:
+            return None
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            return None
+
+    return read
+
+
+def _quadprog_iterations(extras: dict) -> float | None:
+    value = extras.get("iterations")
+    if value is None:
+        return None
+    try:
+        return float(value[0])  # [iterations, constraints dropped]
+    except (TypeError, IndexError, ValueError):
+        return None
+
+
+def _none(extras: dict) -> float | None:
+    return None
+
+
+@dataclass(frozen=True)
+class SolverInfo:
+    """How to call and read one solver.
+
+    Attributes
+    ----------
+    name
+        Name in ``qpsolvers.solve_function`` (and in the results).
+    options
+        Map from an absolute tolerance ε to the solver's keyword options.
+    warm_start
+        Whether the solver uses ``initvals`` (only those get ``warm`` rows).
+    sparse
+        Whether P, G, A are converted to CSC before the (timed) call, for
+        solvers whose API takes sparse matrices only.
+    solver_time
+        Reads the solver's own run time in seconds from ``Solution.extras``.
+    iterations
+        Reads the iteration count from ``Solution.extras``.
+    base_options
+        Options given at every level, ``default`` included. They only switch
+        on the solver's own timers (proxqp and piqp measure nothing otherwise).
+    """
+
+    name: str
+    options: Callable[[float], dict[str, Any]]
+    warm_start: bool
+    sparse: bool = False
+    solver_time: Callable[[dict], float | None] = field(default=_none)
+    iterations: Callable[[dict], float | None] = field(default=_none)
+    base_options: dict[str, Any] = field(default_factory=dict)
+
+    def settings(self, level: SettingsLevel) -> dict[str, Any]:
+        """Keyword options for this solver at a settings level."""
+        options = dict(self.base_options)
+        if level.eps_abs is not None:
+            options.update(self.options(level.eps_abs))
+        return options
+
+
+#: The solvers of the benchmark, in report order.
+SOLVERS: dict[str, SolverInfo] = {
+    s.name: s
+    for s in [
+        SolverInfo(
+            "rnn",
+            _eps_abs_rel,
+            warm_start=True,
+            solver_time=_extras_key("solve_time"),
+            iterations=_extras_key("iterations"),
+        ),
+        SolverInfo(
+            "dnn",
+            _eps_abs_rel,
+            warm_start=True,
+            solver_time=_extras_key("solve_time"),
+            iterations=_extras_key("iterations"),
+        ),
+        SolverInfo(
+            "osqp",
+            _eps_abs_rel,
+            warm_start=True,
+            sparse=True,
+            solver_time=_info_attr("run_time"),
+            iterations=_info_attr("iter"),
+        ),
+        SolverInfo(
+            "clarabel",
+            _clarabel,
+            warm_start=False,
+            sparse=True,
+            solver_time=_extras_key("solve_time"),
+        ),
+        SolverInfo(
+            "proxqp",
+            _with_gap,
+            warm_start=True,
+            # proxsuite reports its times in microseconds
+            solver_time=_info_attr("run_time", 1e-6),
+            iterations=_info_attr("iter"),
+            base_options={"compute_timings": True},
+        ),
+        SolverInfo(
+            "piqp",
+            _with_gap,
+            warm_start=False,
+            solver_time=_info_attr("run_time"),
+            iterations=_info_attr("iter"),
+            base_options={"compute_timings": True},
+        ),
+        SolverInfo("daqp", _daqp, warm_start=True),
+        SolverInfo(
+            "quadprog",
+            _no_tolerance,
+            warm_start=False,
+            iterations=_quadprog_iterations,
+        ),
+    ]
+}
+
+
+def custom_solver_info(name: str) -> SolverInfo:
+    """Registry entry for a user (or test) solver given as ``module:function``.
+
+    Such a solver gets ``eps_abs=ε, eps_rel=0`` and is warm-started.
+
+    Parameters
+    ----------
+    name
+        The name under which it appears in the results.
+    """
+    return SolverInfo(
+        name,
+        _eps_abs_rel,
+        warm_start=True,
+        solver_time=_extras_key("solve_time"),
+        iterations=_extras_key("iterations"),
+    )

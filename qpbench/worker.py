@@ -1,0 +1,433 @@
+"""Solves in a worker subprocess, so that a hang or a segfault is data.
+
+The parent (:class:`Worker`) sends one task at a time over a pipe to a child
+process started with the ``spawn`` method. The child loads the instance, then
+for each timed call sends a ``tick`` *before* calling the solver, so the
+parent can apply the time limit to each call separately. Runtimes are measured
+in the child with :func:`time.perf_counter` around the solver call only, so
+neither the pipe nor the loading is counted.
+
+Outcomes (``SolveOutcome.status``):
+
+- ``solved``: the solver returned and said found;
+- ``not_solved``: it returned and said not found;
+- ``timeout``: a call went past the time limit (the child is killed if it does
+  not return within the limit plus a grace period, and restarted for the next
+  task);
+- ``error``: the solver raised (the child lives on);
+- ``crashed``: the child died (e.g. a segfault); it is restarted.
+
+A solver is named either as a key of ``qpsolvers.solve_function`` (the eight
+benchmark solvers; ``rnn`` and ``dnn`` once ``qpbench.register_solvers()``
+has added them) or as ``[name=]module:function`` / ``[name=]file.py:function``
+for a function with the signature of the qpsolvers solve functions,
+``f(problem, initvals=None, verbose=False, **options) -> qpsolvers.Solution``.
+The latter is how tests plug in solvers that crash or hang.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import importlib.util
+import logging
+import multiprocessing as mp
+import signal
+import statistics
+import time
+import traceback
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+#: Seconds the parent waits past the time limit before killing the child.
+GRACE = 0.5
+#: Seconds allowed for the child to start (imports) and to load an instance.
+STARTUP_TIMEOUT = 120.0
+
+
+@dataclass
+class SolveTask:
+    """One (instance, solver, settings, start) to time.
+
+    Attributes
+    ----------
+    path
+        Instance file.
+    solver
+        Solver name or ``[name=]module:function`` spec (see module doc).
+    options
+        Keyword options for the solver.
+    initvals
+        Primal initial guess (warm start), or None (cold start).
+    repeats
+        Number of timed calls after one untimed warm-up call.
+    sparse
+        Convert P, G, A to CSC before the calls (not timed).
+    time_limit
+        Limit on each call, in s.
+    """
+
+    path: str
+    solver: str
+    options: dict[str, Any]
+    initvals: np.ndarray | None
+    repeats: int
+    sparse: bool
+    time_limit: float
+
+
+@dataclass
+class SolveOutcome:
+    """What came back from a task.
+
+    Attributes
+    ----------
+    status
+        ``solved``, ``not_solved``, ``timeout``, ``error`` or ``crashed``.
+    found
+        What the solver said (False if it did not return).
+    x, y, z, z_box
+        Solution and multipliers of the last call (None if absent).
+    runtimes
+        Wall times of the timed calls, in s.
+    extras
+        ``Solution.extras`` of the last call, reduced to picklable
+        ``solver_time`` (s) and ``iterations`` entries by the child.
+    error
+        Error message or traceback tail, if any.
+    """
+
+    status: str
+    found: bool = False
+    x: np.ndarray | None = None
+    y: np.ndarray | None = None
+    z: np.ndarray | None = None
+    z_box: np.ndarray | None = None
+    runtimes: list[float] = field(default_factory=list)
+    solver_times: list[float] = field(default_factory=list)
+    iterations: float | None = None
+    error: str | None = None
+
+    @property
+    def runtime(self) -> float | None:
+        """Median of the timed calls, in s (None if there were none)."""
+        return statistics.median(self.runtimes) if self.runtimes else None
+
+    @property
+    def solver_time(self) -> float | None:
+        """Median of the solver-reported times, in s (None if not reported)."""
+        return statistics.median(self.solver_times) if self.solver_times else None
+
+
+def split_spec(spec: str) -> tuple[str, str | None]:
+    """Split ``[name=]module:function`` into (name, target).
+
+    A plain solver name gives ``(name, None)``. Without ``name=``, the name of
+    a custom solver is the function name.
+    """
+    if ":" not in spec:
+        return spec, None
+    if "=" in spec.split(":", 1)[0]:
+        name, target = spec.split("=", 1)
+        return name, target
+    return spec.rsplit(":", 1)[1], spec
+
+
+def _load_function(target: str) -> Callable[..., Any]:
+    """Import ``module:function`` or ``path/to/file.py:function``."""
+    module_name, func_name = target.rsplit(":", 1)
+    if module_name.endswith(".py"):
+        path = Path(module_name)
+        spec = importlib.util.spec_from_file_location(
+            f"_qpbench_user_{path.stem}", path
+        )
+        if spec is None or spec.loader is None:
+            raise ImportError(f"cannot import {path}")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    else:
+        module = importlib.import_module(module_name)
+    return getattr(module, func_name)
+
+
+def register_qpbench_solvers() -> None:
+    """Register rnn and dnn into qpsolvers, if ``qpbench`` provides them."""
+    import qpbench
+
+    register = getattr(qpbench, "register_solvers", None)
+    if register is None:
+        with contextlib.suppress(ImportError):
+            register = getattr(
+                importlib.import_module("qpbench.solvers"), "register_solvers", None
+            )
+    if register is not None:
+        try:
+            register()
+        except Exception:  # a broken optional solver must not stop the benchmark
+            logger.warning("qpbench.register_solvers() failed", exc_info=True)
+
+
+# ---------------------------------------------------------------- child side
+
+
+def _resolve(solver: str, cache: dict[str, Callable[..., Any]]) -> Callable[..., Any]:
+    if solver not in cache:
+        _, target = split_spec(solver)
+        if target is None:
+            from qpsolvers.solvers import available_solvers, solve_function
+
+            if solver not in solve_function:
+                raise LookupError(
+                    f"solver '{solver}' is not installed "
+                    f"(installed: {', '.join(available_solvers)})"
+                )
+            cache[solver] = solve_function[solver]
+        else:
+            cache[solver] = _load_function(target)
+    return cache[solver]
+
+
+def _as_array(v: object) -> np.ndarray | None:
+    if v is None:
+        return None
+    try:
+        return np.array(v, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return None
+
+
+def _child_solve(
+    conn: Connection, task: SolveTask, state: dict[str, Any]
+) -> SolveOutcome:
+    import scipy.sparse as spa
+
+    from qpbench import instances
+    from qpbench.solver_settings import SOLVERS, custom_solver_info
+
+    name, target = split_spec(task.solver)
+    info = SOLVERS.get(name) if target is None else None
+    info = info or custom_solver_info(name)
+    if state.get("path") != task.path or state.get("sparse") != task.sparse:
+        problem = instances.read(Path(task.path)).problem
+        if task.sparse:
+            problem.P = spa.csc_matrix(problem.P)
+            if problem.G is not None:
+                problem.G = spa.csc_matrix(problem.G)
+            if problem.A is not None:
+                problem.A = spa.csc_matrix(problem.A)
+        problem.check_constraints()
+        state.update(path=task.path, sparse=task.sparse, problem=problem)
+    problem = state["problem"]
+    solve = _resolve(task.solver, state.setdefault("functions", {}))
+    outcome = SolveOutcome(status="error")
+    for i in range(1 + task.repeats):
+        conn.send(("tick", i))
+        initvals = None if task.initvals is None else task.initvals.copy()
+        start = time.perf_counter()
+        solution = solve(problem, initvals=initvals, verbose=False, **task.options)
+        elapsed = time.perf_counter() - start
+        if i == 0:
+            continue  # warm-up call, not timed
+        outcome.runtimes.append(elapsed)
+        extras = getattr(solution, "extras", None) or {}
+        solver_time = info.solver_time(extras)
+        if solver_time is not None:
+            outcome.solver_times.append(solver_time)
+        outcome.iterations = info.iterations(extras)
+    outcome.found = bool(solution.found)
+    outcome.status = "solved" if outcome.found else "not_solved"
+    if max(outcome.runtimes, default=0.0) > task.time_limit:
+        outcome.status = "timeout"
+    outcome.x = _as_array(solution.x)
+    outcome.y = _as_array(solution.y)
+    outcome.z = _as_array(solution.z)
+    outcome.z_box = _as_array(getattr(solution, "z_box", None))
+    return outcome
+
+
+def _child_reference(conn: Connection, path: str) -> dict[str, Any]:
+    from qpbench import instances
+    from qpbench.reference import solve_reference
+
+    problem = instances.read(Path(path)).problem
+    conn.send(("tick", 0))
+    ref = solve_reference(problem)
+    sol = ref.solution
+    return {
+        "x": _as_array(sol.x),
+        "y": _as_array(sol.y),
+        "z": _as_array(sol.z),
+        "z_box": _as_array(getattr(sol, "z_box", None)),
+        "solver": ref.solver,
+        "found": bool(sol.found),
+    }
+
+
+def _child_main(conn: Connection) -> None:
+    """Entry point of the worker process."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    warnings.simplefilter("ignore")
+    logging.disable(logging.WARNING)
+    register_qpbench_solvers()
+    import qpsolvers
+
+    conn.send(("ready", list(qpsolvers.available_solvers)))
+    state: dict[str, Any] = {}
+    while True:
+        try:
+            kind, payload = conn.recv()
+        except EOFError:
+            return
+        if kind == "stop":
+            return
+        try:
+            if kind == "solve":
+                result: Any = _child_solve(conn, payload, state)
+            elif kind == "reference":
+                result = _child_reference(conn, payload)
+            else:
+                raise ValueError(f"unknown task kind {kind!r}")
+        except Exception as exc:
+            tail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+            conn.send(("error", tail))
+            continue
+        conn.send(("result", result))
+
+
+# --------------------------------------------------------------- parent side
+
+
+class WorkerDiedError(Exception):
+    """The child process died or hung during a task."""
+
+    def __init__(self, status: str, message: str) -> None:
+        self.status = status
+        self.message = message
+        super().__init__(message)
+
+
+class TaskError(Exception):
+    """The task raised inside the child (the child is still alive)."""
+
+
+class Worker:
+    """A restartable solver subprocess.
+
+    Use as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(self) -> None:
+        self._ctx = mp.get_context("spawn")
+        self._proc: Any = None
+        self._conn: Connection | None = None
+        self.available: list[str] = []
+        self.restarts = 0
+
+    def __enter__(self) -> Worker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _start(self) -> None:
+        parent_conn, child_conn = self._ctx.Pipe()
+        proc = self._ctx.Process(target=_child_main, args=(child_conn,), daemon=True)
+        proc.start()
+        child_conn.close()
+        self._proc, self._conn = proc, parent_conn
+        kind, payload = self._receive(STARTUP_TIMEOUT, "starting the worker")
+        if kind != "ready":
+            raise WorkerDiedError("crashed", f"worker sent {kind!r} instead of 'ready'")
+        self.available = payload
+
+    def _kill(self) -> None:
+        if self._proc is not None:
+            if self._proc.is_alive():
+                self._proc.kill()
+            self._proc.join(timeout=5)
+        if self._conn is not None:
+            self._conn.close()
+        self._proc, self._conn = None, None
+
+    def close(self) -> None:
+        """Stop the child process."""
+        if self._conn is not None and self._proc is not None and self._proc.is_alive():
+            with contextlib.suppress(OSError, BrokenPipeError):
+                self._conn.send(("stop", None))
+            self._proc.join(timeout=2)
+        self._kill()
+
+    def ensure_started(self) -> list[str]:
+        """Start the child if needed; return the solvers installed in it."""
+        if self._proc is None or not self._proc.is_alive():
+            if self._proc is not None:
+                self._kill()
+                self.restarts += 1
+            self._start()
+        return self.available
+
+    def _receive(self, timeout: float, what: str) -> tuple[str, Any]:
+        assert self._conn is not None and self._proc is not None
+        if not self._conn.poll(timeout):
+            self._kill()
+            raise WorkerDiedError(
+                "timeout", f"no answer within {timeout:.3g} s while {what}"
+            )
+        try:
+            return self._conn.recv()
+        except (EOFError, OSError):
+            self._proc.join(timeout=5)
+            code = self._proc.exitcode
+            self._kill()
+            if code is not None and code < 0:
+                reason = f"killed by signal {signal.Signals(-code).name}"
+            else:
+                reason = f"exit code {code}"
+            raise WorkerDiedError(
+                "crashed", f"worker died while {what} ({reason})"
+            ) from None
+
+    def _run(self, kind: str, payload: Any, time_limit: float, what: str) -> Any:
+        self.ensure_started()
+        assert self._conn is not None
+        self._conn.send((kind, payload))
+        timeout = STARTUP_TIMEOUT  # until the first tick: loading the instance
+        while True:
+            tag, value = self._receive(timeout, what)
+            if tag == "tick":
+                timeout = time_limit + GRACE
+            elif tag == "error":
+                raise TaskError(value)
+            elif tag == "result":
+                return value
+            else:
+                raise WorkerDiedError("crashed", f"unexpected message {tag!r}")
+
+    def solve(self, task: SolveTask) -> SolveOutcome:
+        """Run a task; failures come back as outcomes, never as exceptions."""
+        try:
+            return self._run(
+                "solve", task, task.time_limit, f"solving with {task.solver}"
+            )
+        except WorkerDiedError as exc:
+            return SolveOutcome(status=exc.status, error=exc.message)
+        except TaskError as exc:
+            return SolveOutcome(status="error", error=str(exc))
+
+    def reference(self, path: str, time_limit: float) -> dict[str, Any]:
+        """Compute a reference solution with :func:`qpbench.reference.solve_reference`.
+
+        Raises
+        ------
+        WorkerDiedError, TaskError
+            If the reference solve crashed, hung or raised.
+        """
+        return self._run("reference", path, time_limit, "computing a reference")
