@@ -1,0 +1,193 @@
+"""Dense one-sided form of a qpsolvers problem, shared by the neural solvers.
+
+Every problem is brought to
+
+    minimize ½ xᵀPx + qᵀx   subject to   Ax = b,   Gx ≤ h,
+
+with the finite entries of the box ``lb ≤ x ≤ ub`` folded into ``G, h`` as
+extra rows (``-x_i ≤ -lb_i`` and ``x_i ≤ ub_i``). Rows with ``h_i = +inf`` are
+dropped. :func:`split_duals` maps the multipliers back to qpsolvers'
+``z`` / ``z_box`` convention (``z_box < 0`` on an active lower bound).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import qpsolvers
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class DenseQP:
+    """A convex QP in dense one-sided form (all arrays C-contiguous float64).
+
+    Attributes
+    ----------
+    P, q : cost ``½xᵀPx + qᵀx``, ``P`` of shape (n, n).
+    A, b : equality rows, shape (me, n) and (me,), possibly with ``me = 0``.
+    G, h : inequality rows ``Gx ≤ h`` including the folded box, (mi, n), (mi,).
+    n_ineq : number of rows of the problem's own ``G`` that were kept.
+    g_rows : indices of the kept rows of the problem's own ``G``.
+    lb_idx, ub_idx : variable indices of the folded lower and upper bounds.
+    has_box : True if the problem has ``lb`` or ``ub``.
+    n_g : number of rows of the problem's own ``G`` (0 if absent).
+    """
+
+    P: np.ndarray
+    q: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    G: np.ndarray
+    h: np.ndarray
+    g_rows: np.ndarray
+    lb_idx: np.ndarray
+    ub_idx: np.ndarray
+    has_box: bool
+    n_g: int
+
+    @property
+    def n(self) -> int:
+        """Number of variables."""
+        return self.q.shape[0]
+
+
+def _dense(M: object) -> np.ndarray:
+    if hasattr(M, "toarray"):
+        M = M.toarray()  # type: ignore[union-attr]
+    return np.ascontiguousarray(M, dtype=np.float64)
+
+
+def to_dense(problem: qpsolvers.Problem) -> DenseQP:
+    """Convert a qpsolvers problem to :class:`DenseQP`.
+
+    Parameters
+    ----------
+    problem :
+        Any qpsolvers problem; sparse matrices are densified.
+
+    Returns
+    -------
+    :
+        The dense one-sided form.
+    """
+    P = _dense(problem.P)
+    q = _dense(problem.q).reshape(-1)
+    n = q.shape[0]
+    P = P.reshape(n, n)
+    if problem.A is not None and problem.b is not None:
+        A = _dense(problem.A).reshape(-1, n)
+        b = _dense(problem.b).reshape(-1)
+    else:
+        A = np.zeros((0, n))
+        b = np.zeros(0)
+    empty = np.zeros(0, dtype=np.int64)
+    rows_G: list[np.ndarray] = []
+    rows_h: list[np.ndarray] = []
+    n_g = 0
+    g_rows = empty
+    if problem.G is not None and problem.h is not None:
+        G0 = _dense(problem.G).reshape(-1, n)
+        h0 = _dense(problem.h).reshape(-1)
+        n_g = h0.shape[0]
+        keep = h0 < np.inf
+        if keep.all():
+            g_rows = np.arange(n_g)
+            rows_G.append(G0)
+            rows_h.append(h0)
+        else:
+            g_rows = np.flatnonzero(keep)
+            rows_G.append(G0[g_rows])
+            rows_h.append(h0[g_rows])
+    lb_idx = ub_idx = empty
+    eye = np.eye(n)
+    if problem.lb is not None:
+        lb = _dense(problem.lb).reshape(-1)
+        lb_idx = np.flatnonzero(lb > -np.inf)
+        rows_G.append(-eye[lb_idx])
+        rows_h.append(-lb[lb_idx])
+    if problem.ub is not None:
+        ub = _dense(problem.ub).reshape(-1)
+        ub_idx = np.flatnonzero(ub < np.inf)
+        rows_G.append(eye[ub_idx])
+        rows_h.append(ub[ub_idx])
+    if not rows_G:
+        G = np.zeros((0, n))
+        h = np.zeros(0)
+    elif len(rows_G) == 1:
+        G = np.ascontiguousarray(rows_G[0])
+        h = np.ascontiguousarray(rows_h[0])
+    else:
+        G = np.ascontiguousarray(np.vstack(rows_G))
+        h = np.ascontiguousarray(np.concatenate(rows_h))
+    return DenseQP(
+        P=P,
+        q=q,
+        A=A,
+        b=b,
+        G=G,
+        h=h,
+        g_rows=g_rows,
+        lb_idx=lb_idx,
+        ub_idx=ub_idx,
+        has_box=problem.lb is not None or problem.ub is not None,
+        n_g=n_g,
+    )
+
+
+def split_duals(
+    qp: DenseQP, mu: np.ndarray
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Map the folded multipliers back to qpsolvers' ``z`` and ``z_box``.
+
+    Parameters
+    ----------
+    qp :
+        The dense form the multipliers belong to.
+    mu :
+        Multipliers of ``qp.G x ≤ qp.h``, shape (mi,).
+
+    Returns
+    -------
+    z, z_box :
+        ``z`` for the problem's own ``G`` (zero on dropped ``+inf`` rows, None
+        if the problem has no ``G``) and ``z_box = z_ub - z_lb`` (None if no box).
+    """
+    k = qp.g_rows.shape[0]
+    z = None
+    if qp.n_g > 0:
+        z = np.zeros(qp.n_g)
+        z[qp.g_rows] = mu[:k]
+    z_box = None
+    if qp.has_box:
+        z_box = np.zeros(qp.n)
+        nl = qp.lb_idx.shape[0]
+        z_box[qp.lb_idx] -= mu[k : k + nl]
+        z_box[qp.ub_idx] += mu[k + nl :]
+    return z, z_box
+
+
+def join_duals(
+    qp: DenseQP, z: np.ndarray | None, z_box: np.ndarray | None
+) -> np.ndarray:
+    """Inverse of :func:`split_duals`: folded multipliers from ``z``, ``z_box``.
+
+    Missing parts are zero; negative parts are clipped to zero.
+    """
+    mu = np.zeros(qp.h.shape[0])
+    k = qp.g_rows.shape[0]
+    if z is not None and qp.n_g > 0:
+        z = np.asarray(z, dtype=np.float64).reshape(-1)
+        if z.shape[0] == qp.n_g:
+            mu[:k] = z[qp.g_rows]
+        elif z.shape[0] == mu.shape[0]:
+            mu[:] = z
+    if z_box is not None and qp.has_box:
+        zb = np.asarray(z_box, dtype=np.float64).reshape(-1)
+        nl = qp.lb_idx.shape[0]
+        mu[k : k + nl] = -zb[qp.lb_idx]
+        mu[k + nl :] = zb[qp.ub_idx]
+    return np.maximum(mu, 0.0)

@@ -1,0 +1,380 @@
+"""The RNN model (14) of the paper as a qpsolvers backend.
+
+The network state is ``y = (x, λ, μ)`` and its error function is
+``e(y) = P_rnn y + v`` of (12)-(13) with the corrected third block (ERRATA 5)::
+
+    e1 = W x + q + Fᵀλ + Mᵀμ,   e2 = F x - g,
+    e3 = φ_η(h - M x, μ) = η(s + μ - √(s² + μ²)) + (1-η) s₊ μ₊,   s = h - Mx.
+
+The network (14) is ``S ẏ = -γ Υ(e)`` with ``Υ_i(e_i) = exp(κ e_i) - exp(-κ e_i)``
+and ``S = ∂e/∂y`` (generalized Jacobian, choices in :mod:`._rnn_kernel`). In
+qpsolvers' names ``W = P``, ``F = A``, ``g = b``, ``M = G`` and boxes are folded
+into ``G``.
+
+Two modes (setting ``mode``):
+
+``"converged"`` (default)
+    Damped semismooth Newton on ``e(y) = 0``: a step ``Δy = -α S⁻¹ e`` is the
+    explicit Euler step of length ``α/(2κγ)`` of the flow ``S ẏ = -γ Υ'(0) e``,
+    which is (14) with its activation linearized at the equilibrium
+    (``Υ'(0) = 2κ``); with ``α = 1`` it is the semismooth Newton step. ``α`` is
+    chosen by Armijo backtracking on the merit ``½‖e‖²`` (the Lyapunov function
+    of the paper's Theorem 1), with a gradient step ``-Sᵀe`` as fallback. It
+    stops when the SPEC §6 residuals (primal, dual, duality gap, computed with
+    ``z = μ₊``) are below ``eps_abs`` (default 1e-9).
+
+``"realtime"``
+    The paper's use: the network evolves for a pseudo-time window ``window``
+    (default 0.01 s) from its previous state, with γ = 100, κ = 3, η = 0.95.
+    Integrator: along any solution of (14) on which ``S`` is nonsingular,
+    ``ė = S ẏ = -γ Υ(e)``, i.e. ``ė_i = -2γ sinh(κ e_i)``, whose exact
+    solution is ``e_i(t) = (2/κ) artanh(tanh(κ e_i(0)/2) exp(-2κγ t))``. So the
+    state at the end of a sub-interval is the root of ``e(y) = ê(t)``, which
+    is computed by semismooth Newton started from the state at the start of the
+    sub-interval (continuation) to ``‖e(y) - ê(t)‖∞ ≤ 1e-12 + 1e-8‖ê - e(y₀)‖∞``.
+    There is no time-discretization error at all (the error is the Newton
+    residual), the exponential activation is integrated exactly and the
+    stiffness (rate ``2κγ = 600 s⁻¹`` and more for large ``e``) costs nothing.
+    For a strictly convex QP, ``e(y) = r`` has a unique root for each ``r``
+    (a strongly monotone inclusion), so the root found is the state of the
+    flow; the window is split in halves (up to ``max_substeps``) whenever the
+    Newton solve from the previous sub-interval's state fails.
+
+Warm start (both modes): ``initvals`` gives ``x``, settings ``init_y`` and
+``init_z`` (and ``init_z_box``) give ``λ`` and ``μ`` in qpsolvers' sign and
+shape conventions. Missing parts start at zero.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import qpsolvers
+
+from ._dense import DenseQP, join_duals, split_duals, to_dense
+from ._rnn_kernel import (
+    INFO_SIZE,
+    ST_CONVERGED,
+    ST_MAX_ITER,
+    ST_NONFINITE,
+    ST_STALLED,
+    phi_eta,
+    rnn_newton,
+)
+from .certificates import infeasibility_status
+
+logger = logging.getLogger(__name__)
+
+_STATUS = {
+    ST_CONVERGED: "solved",
+    ST_MAX_ITER: "max_iter",
+    ST_STALLED: "stalled",
+    ST_NONFINITE: "nonfinite",
+}
+
+
+@dataclass
+class RNNSettings:
+    """Settings of :func:`rnn_solve_problem` (all keyword settings).
+
+    Attributes
+    ----------
+    mode : ``"converged"`` or ``"realtime"``.
+    eps_abs : absolute tolerance on the primal, dual and gap residuals
+        (converged mode).
+    eps_rel : relative tolerance; the tolerance used is
+        ``eps_abs + eps_rel·max(1, ‖q‖∞, ‖b‖∞, ‖h‖∞)``.
+    max_iter : iteration limit (Newton steps in converged mode, per sub-interval
+        in real-time mode).
+    time_limit : wall-time limit in s (converged mode), None for none.
+    gamma : γ of (14), 1/s.
+    kappa : κ of the activation Υ.
+    eta : η of the NCP function φ_η, in (0, 1).
+    window : pseudo-time integrated per call in real-time mode, s (the
+        sampling interval τ).
+    max_substeps : maximum number of window halvings in real-time mode.
+    init_y, init_z, init_z_box : initial multipliers (warm start).
+    """
+
+    mode: str = "converged"
+    eps_abs: float = 1e-9
+    eps_rel: float = 0.0
+    max_iter: int = 200
+    time_limit: float | None = None
+    gamma: float = 100.0
+    kappa: float = 3.0
+    eta: float = 0.95
+    window: float = 0.01
+    max_substeps: int = 10
+    init_y: np.ndarray | None = None
+    init_z: np.ndarray | None = None
+    init_z_box: np.ndarray | None = None
+
+    @classmethod
+    def from_kwargs(cls, kwargs: dict[str, Any]) -> RNNSettings:
+        """Build settings from keyword settings, ignoring unknown keys with a log."""
+        known = {k: v for k, v in kwargs.items() if k in cls.__dataclass_fields__}
+        for k in kwargs.keys() - known.keys():
+            logger.debug("rnn: ignoring unknown setting %r", k)
+        st = cls(**known)
+        if st.mode not in ("converged", "realtime"):
+            raise qpsolvers.ParamError(
+                f"rnn: mode must be 'converged' or 'realtime', not {st.mode!r}"
+            )
+        if not 0.0 < st.eta < 1.0:
+            raise qpsolvers.ParamError(f"rnn: eta must be in (0, 1), got {st.eta}")
+        return st
+
+
+def flow_target(e0: np.ndarray, t: float, gamma: float, kappa: float) -> np.ndarray:
+    """Exact solution of ``ė = -γ(exp(κe) - exp(-κe))`` after pseudo-time ``t``.
+
+    Parameters
+    ----------
+    e0 :
+        Error at time 0.
+    t :
+        Pseudo-time, s.
+    gamma, kappa :
+        γ (1/s) and κ of (14).
+
+    Returns
+    -------
+    :
+        ``e(t) = (2/κ) artanh(tanh(κ e0 / 2) exp(-2κγ t))``.
+    """
+    r = math.exp(-2.0 * kappa * gamma * t)
+    th = np.tanh(0.5 * kappa * e0) * r
+    np.clip(th, -1.0 + 1e-16, 1.0 - 1e-16, out=th)
+    return (2.0 / kappa) * np.arctanh(th)
+
+
+def error_function(
+    qp: DenseQP, x: np.ndarray, lam: np.ndarray, mu: np.ndarray, eta: float
+) -> np.ndarray:
+    """The error ``e = P_rnn y + v`` of (13), stacked ``(e1, e2, e3)``."""
+    e1 = qp.P @ x + qp.q + qp.A.T @ lam + qp.G.T @ mu
+    e2 = qp.A @ x - qp.b
+    e3 = np.empty_like(mu)
+    phi_eta(qp.h - qp.G @ x, mu, eta, e3)
+    return np.concatenate([e1, e2, e3])
+
+
+def _initial_state(
+    qp: DenseQP, initvals: np.ndarray | None, st: RNNSettings
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n, me = qp.n, qp.b.shape[0]
+    x = np.zeros(n)
+    if initvals is not None:
+        x[:] = np.asarray(initvals, dtype=np.float64).reshape(-1)
+    lam = np.zeros(me)
+    if st.init_y is not None and me > 0:
+        lam[:] = np.asarray(st.init_y, dtype=np.float64).reshape(-1)
+    mu = join_duals(qp, st.init_z, st.init_z_box)
+    for v in (x, lam, mu):
+        v[~np.isfinite(v)] = 0.0
+    return x, lam, mu
+
+
+def _tolerance(qp: DenseQP, st: RNNSettings) -> float:
+    if st.eps_rel <= 0.0:
+        return st.eps_abs
+    scale = 1.0
+    for v in (qp.q, qp.b, qp.h):
+        if v.size:
+            scale = max(scale, float(np.max(np.abs(v))))
+    return st.eps_abs + st.eps_rel * scale
+
+
+def _run_converged(
+    qp: DenseQP, x: np.ndarray, lam: np.ndarray, mu: np.ndarray, st: RNNSettings
+) -> tuple[np.ndarray, np.ndarray]:
+    n, me, mi = qp.n, qp.b.shape[0], qp.h.shape[0]
+    info = np.zeros(INFO_SIZE)
+    direction = np.zeros(n + me + mi)
+    tol = _tolerance(qp, st)
+    zeros = (np.zeros(n), np.zeros(me), np.zeros(mi))
+    if st.time_limit is None:
+        rnn_newton(
+            qp.P, qp.q, qp.A, qp.b, qp.G, qp.h, x, lam, mu, *zeros,
+            st.eta, 0.0, tol, tol, tol, True, st.max_iter, info, direction,
+        )  # fmt: skip
+        return info, direction
+    deadline = time.perf_counter() + st.time_limit
+    total = np.zeros(INFO_SIZE)
+    done = 0
+    while True:
+        chunk = min(5, st.max_iter - done)
+        rnn_newton(
+            qp.P, qp.q, qp.A, qp.b, qp.G, qp.h, x, lam, mu, *zeros,
+            st.eta, 0.0, tol, tol, tol, True, chunk, info, direction,
+        )  # fmt: skip
+        done += int(info[1])
+        total[2] += info[2]
+        total[9] += info[9]
+        if info[0] != ST_MAX_ITER or done >= st.max_iter:
+            break
+        if time.perf_counter() > deadline:
+            info[0] = -1  # time limit
+            break
+    info[1] = done
+    info[2] = total[2]
+    info[9] = total[9]
+    return info, direction
+
+
+def _run_realtime(
+    qp: DenseQP, x: np.ndarray, lam: np.ndarray, mu: np.ndarray, st: RNNSettings
+) -> tuple[np.ndarray, np.ndarray, float, int]:
+    n, me = qp.n, qp.b.shape[0]
+    mi = qp.h.shape[0]
+    info = np.zeros(INFO_SIZE)
+    direction = np.zeros(n + me + mi)
+    t = 0.0
+    dt = st.window
+    min_dt = st.window / 2.0**st.max_substeps
+    iters = 0
+    substeps = 0
+    status = ST_CONVERGED
+    while t < st.window * (1.0 - 1e-12):
+        dt = min(dt, st.window - t)
+        e0 = error_function(qp, x, lam, mu, st.eta)
+        if not np.all(np.isfinite(e0)):
+            status = ST_NONFINITE
+            break
+        target = flow_target(e0, dt, st.gamma, st.kappa)
+        tol = 1e-12 + 1e-8 * float(np.max(np.abs(target - e0), initial=0.0))
+        xs, ls, ms = x.copy(), lam.copy(), mu.copy()
+        rnn_newton(
+            qp.P, qp.q, qp.A, qp.b, qp.G, qp.h, xs, ls, ms,
+            target[:n], target[n : n + me], target[n + me :],
+            st.eta, tol, 0.0, 0.0, 0.0, False, st.max_iter, info, direction,
+        )  # fmt: skip
+        iters += int(info[1])
+        if info[0] == ST_CONVERGED:
+            x[:], lam[:], mu[:] = xs, ls, ms
+            t += dt
+            substeps += 1
+            dt *= 2.0
+        elif dt > min_dt:
+            dt *= 0.5
+        else:
+            # accept the best effort and report it
+            if np.all(np.isfinite(xs)) and np.all(np.isfinite(ms)):
+                x[:], lam[:], mu[:] = xs, ls, ms
+            t += dt
+            substeps += 1
+            status = ST_STALLED
+    info[0] = status
+    info[1] = iters
+    e = error_function(qp, x, lam, mu, st.eta)
+    info[3] = float(np.max(np.abs(e), initial=0.0))
+    return info, direction, t, substeps
+
+
+def _residuals(
+    qp: DenseQP, x: np.ndarray, lam: np.ndarray, z: np.ndarray
+) -> tuple[float, float, float]:
+    prim = float(np.max(np.abs(qp.A @ x - qp.b), initial=0.0))
+    prim = max(prim, float(np.max(qp.G @ x - qp.h, initial=0.0)))
+    Px = qp.P @ x
+    dual = float(np.max(np.abs(Px + qp.q + qp.A.T @ lam + qp.G.T @ z), initial=0.0))
+    gap = abs(float(x @ Px + qp.q @ x + qp.b @ lam + qp.h @ z))
+    return prim, dual, gap
+
+
+def rnn_solve_problem(
+    problem: qpsolvers.Problem,
+    initvals: np.ndarray | None = None,
+    verbose: bool = False,
+    **settings: Any,
+) -> qpsolvers.Solution:
+    """Solve a convex QP with the RNN model (14) (qpsolvers backend signature).
+
+    Parameters
+    ----------
+    problem :
+        Any convex qpsolvers problem (dense or sparse, boxes allowed).
+    initvals :
+        Initial primal state ``x``.
+    verbose :
+        Log a one-line summary at INFO level.
+    **settings :
+        See :class:`RNNSettings`: ``mode`` (``"converged"`` | ``"realtime"``),
+        ``eps_abs``, ``eps_rel``, ``max_iter``, ``time_limit`` (s), ``gamma``
+        (1/s), ``kappa``, ``eta``, ``window`` (s), ``max_substeps``,
+        ``init_y``, ``init_z``, ``init_z_box``.
+
+    Returns
+    -------
+    :
+        Solution with ``x``, ``y``, ``z``, ``z_box`` and ``extras``:
+        ``status`` (``solved``, ``realtime``, ``max_iter``, ``time_limit``,
+        ``stalled``, ``primal_infeasible``, ``dual_infeasible``,
+        ``nonfinite``), ``iterations``, ``pseudo_time`` (s), ``e_inf``
+        (final ‖e‖∞), ``primal_residual``, ``dual_residual``, ``duality_gap``,
+        ``mode``. ``found`` is True iff the status is ``solved`` (converged
+        mode) or ``realtime`` (real-time window integrated accurately).
+    """
+    t_start = time.perf_counter()
+    st = RNNSettings.from_kwargs(settings)
+    qp = to_dense(problem)
+    x, lam, mu = _initial_state(qp, initvals, st)
+    t_build = time.perf_counter()
+    if st.mode == "converged":
+        info, direction = _run_converged(qp, x, lam, mu, st)
+        pseudo_time = info[2] / (2.0 * st.kappa * st.gamma)
+        substeps = 0
+    else:
+        info, direction, pseudo_time, substeps = _run_realtime(qp, x, lam, mu, st)
+    code = int(info[0])
+    status = "time_limit" if code == -1 else _STATUS[code]
+    if st.mode == "realtime" and code == ST_CONVERGED:
+        status = "realtime"
+    finite = bool(
+        np.all(np.isfinite(x)) and np.all(np.isfinite(lam)) and np.all(np.isfinite(mu))
+    )
+    if not finite:
+        status = "nonfinite"
+    if status not in ("solved", "realtime"):
+        status = infeasibility_status(qp, x, lam, mu, direction) or status
+    sol = qpsolvers.Solution(problem)
+    sol.found = status in ("solved", "realtime")
+    if finite:
+        z = np.maximum(mu, 0.0)
+        prim, dual, gap = (
+            _residuals(qp, x, lam, z)
+            if code != ST_CONVERGED or st.mode != "converged"
+            else (info[4], info[5], info[6])
+        )
+        sol.x = x
+        sol.y = lam
+        sol.z, sol.z_box = split_duals(qp, z)
+        sol.obj = float(0.5 * x @ qp.P @ x + qp.q @ x)
+        e_inf = float(info[3])
+    else:
+        prim = dual = gap = e_inf = math.inf
+    t_end = time.perf_counter()
+    sol.build_time = t_build - t_start
+    sol.solve_time = t_end - t_build
+    sol.extras = {
+        "status": status,
+        "mode": st.mode,
+        "iterations": int(info[1]),
+        "pseudo_time": float(pseudo_time),
+        "e_inf": e_inf,
+        "primal_residual": float(prim),
+        "dual_residual": float(dual),
+        "duality_gap": float(gap),
+        "substeps": substeps,
+        "regularization": float(max(info[7], info[8])),
+        "gradient_steps": int(info[9]),
+    }
+    if verbose:
+        logger.info("rnn: %s", sol.extras)
+    return sol
