@@ -413,7 +413,8 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     resume_x = (
         _initvals_from_store(store) if store.n_existing and "warm" in starts else {}
     )
-    prev: dict[tuple[str, str, str], tuple[int, np.ndarray]] = {}
+    # cold-start solutions of this run, keyed (scenario, solver, settings, step)
+    prev: dict[tuple[str, str, str, int], np.ndarray] = {}
     last_consolidation = time.monotonic()
     worker = Worker()
     bar = tqdm(total=n_tasks, desc="qpbench solve", unit="solve", disable=None)
@@ -429,11 +430,8 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 chain = (inst.ref.scenario, solver.name, level)
                 initvals = None
                 if start == "warm":
-                    step_prev = inst.ref.step - 1
-                    if chain in prev and prev[chain][0] == step_prev:
-                        initvals = prev[chain][1]
-                    else:
-                        initvals = resume_x.get((*chain, step_prev))
+                    key_prev = (*chain, inst.ref.step - 1)
+                    initvals = prev.get(key_prev, resume_x.get(key_prev))
                 task = SolveTask(
                     path=str(inst.ref.path),
                     solver=solver.spec,
@@ -461,7 +459,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 store.append(row)
                 summary.new_rows[outcome.status] += 1
                 if start == "cold" and outcome.found and outcome.x is not None:
-                    prev[chain] = (inst.ref.step, outcome.x)
+                    prev[(*chain, inst.ref.step)] = outcome.x
                 if outcome.status in ("error", "crashed", "timeout"):
                     logger.info(
                         "%s %s %s %s: %s (%s)",
@@ -476,14 +474,15 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             if time.monotonic() - last_consolidation > CONSOLIDATE_EVERY:
                 store.consolidate()
                 last_consolidation = time.monotonic()
-            # previous-step solutions of older steps are no longer needed
-            stale = [
-                k
-                for k in resume_x
-                if k[0] == inst.ref.scenario and k[3] < inst.ref.step - 1
-            ]
-            for key in stale:
-                del resume_x[key]
+            # solutions of older steps are no longer needed
+            for cache in (prev, resume_x):
+                stale = [
+                    k
+                    for k in cache
+                    if k[0] == inst.ref.scenario and k[3] < inst.ref.step
+                ]
+                for key in stale:
+                    del cache[key]
     except KeyboardInterrupt:
         summary.interrupted = True
     finally:

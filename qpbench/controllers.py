@@ -1,0 +1,116 @@
+"""Controllers that turn the arm's state into one QP per sampling step.
+
+A controller builds a :class:`qpsolvers.Problem` from ``(k, θ(k), u(k-1))``,
+turns a solution into the increment ``Δu(k)`` of the joint velocity
+``u(k) = u(k-1) + Δu(k)`` applied during ``[kτ, (k+1)τ)``, and offers a relaxed QP for the first fallback of SPEC
+section 3. The RHC scheme (9) is here; other schemes register in
+:data:`CONTROLLERS`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+from qpsolvers import Problem
+
+from .rhc import RHCBuilder
+from .robot import PANDA, Robot
+from .scenario import Scenario
+from .trajectory import Trajectory
+
+logger = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+
+class Controller(Protocol):
+    """What the closed loop needs from a scheme."""
+
+    scheme: str
+    tau: float
+
+    def problem(self, k: int, theta: Array, u_prev: Array) -> Problem:
+        """The QP at step ``k`` for θ(k) [rad] and u(k-1) [rad/s]."""
+        ...
+
+    def metadata(self, k: int, theta: Array, u_prev: Array) -> dict[str, np.ndarray]:
+        """Data from which :meth:`problem` can be rebuilt (stored in instance files)."""
+        ...
+
+    def relaxed(self, problem: Problem) -> Problem | None:
+        """The same QP without its equality constraints, or None if it has none."""
+        ...
+
+    def increment(self, x: Array, u_prev: Array) -> Array:
+        """Input increment Δu(k) [rad/s] from a solution ``x``: u(k) = u(k-1) + Δu(k)."""
+        ...
+
+
+class RHCController:
+    """The RHC scheme (9) → QP (10) of SPEC section 3.
+
+    Parameters
+    ----------
+    scenario
+        Horizons, weights and sampling interval.
+    trajectory
+        Desired path; the reference for step ``k`` is ``r_d(kτ)``.
+    robot
+        Kinematics and limits.
+    """
+
+    scheme = "rhc"
+
+    def __init__(
+        self, scenario: Scenario, trajectory: Trajectory, robot: Robot = PANDA
+    ):
+        self.tau = scenario.tau
+        self.builder = RHCBuilder(scenario.rhc_settings(robot.limits), robot)
+        self.trajectory = trajectory
+        self._offsets = np.arange(1, scenario.N + 1)
+        self._last: tuple[int, Array] | None = None
+
+    def reference(self, k: int) -> Array:
+        """r_d(k+1) … r_d(k+N) [m], shape ``(N, 3)``."""
+        if self._last is None or self._last[0] != k:
+            self._last = (k, self.trajectory.position((k + self._offsets) * self.tau))
+        return self._last[1]
+
+    def problem(self, k: int, theta: Array, u_prev: Array) -> Problem:
+        """The QP (10) at step ``k``."""
+        return self.builder.build(theta, u_prev, self.reference(k))
+
+    def metadata(self, k: int, theta: Array, u_prev: Array) -> dict[str, np.ndarray]:
+        """SPEC section 5 metadata."""
+        return self.builder.metadata(theta, u_prev, self.reference(k))
+
+    def relaxed(self, problem: Problem) -> Problem | None:
+        """QP (10) without the terminal constraint (9e)."""
+        return Problem(P=problem.P, q=problem.q, G=problem.G, h=problem.h)
+
+    def increment(self, x: Array, u_prev: Array) -> Array:
+        """``Δu(k|k)``, the first row of ΔŨ."""
+        return x[:: self.builder.settings.Nu]
+
+
+ControllerFactory = Callable[[Scenario, Trajectory, Robot], Controller]
+
+#: Scheme name -> controller factory.
+CONTROLLERS: dict[str, ControllerFactory] = {"rhc": RHCController}
+
+
+def make_controller(
+    scenario: Scenario, trajectory: Trajectory, robot: Robot = PANDA
+) -> Controller:
+    """The controller of the scenario's scheme."""
+    try:
+        factory = CONTROLLERS[scenario.scheme]
+    except KeyError:
+        raise ValueError(
+            f"scheme {scenario.scheme!r} has no controller; known: {sorted(CONTROLLERS)}"
+        ) from None
+    return factory(scenario, trajectory, robot)

@@ -1,0 +1,140 @@
+"""``qpbench dump``: run a scenario's closed loop and store every step's QP."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from qpsolvers import Problem
+
+from .controllers import Controller
+from .loop_solver import LoopSolver
+from .scenario import Scenario
+from .simulate import ClosedLoopResult, simulate
+from .store import RECORD, InstanceWriter, list_instances, new_manifest, write_manifest
+
+logger = logging.getLogger(__name__)
+
+StepFilter = Callable[[int], bool]
+
+
+@dataclass
+class DumpResult:
+    """A finished dump.
+
+    Attributes
+    ----------
+    folder
+        ``OUT/<scenario name>``.
+    loop
+        The closed-loop run that produced the states.
+    files
+        ``[{name, k, sha256}]`` of the instance files written.
+    """
+
+    folder: Path
+    loop: ClosedLoopResult
+    files: list[dict]
+
+
+def parse_step_filter(every: int = 1, window: str | None = None) -> StepFilter:
+    """Which steps to write: every ``every``-th one, plus the ``"a-b"`` window if given."""
+    lo = hi = None
+    if window:
+        try:
+            a, b = window.split("-", 1)
+            lo, hi = int(a), int(b)
+        except ValueError:
+            raise ValueError(
+                f"--steps must look like 195-215, got {window!r}"
+            ) from None
+    if every < 1:
+        raise ValueError(f"--every must be >= 1, got {every}")
+
+    def keep(k: int) -> bool:
+        if lo is not None and hi is not None:
+            return lo <= k <= hi or (every > 1 and k % every == 0)
+        return k % every == 0
+
+    return keep
+
+
+def dump_scenario(
+    scenario: Scenario,
+    out: Path,
+    solver: LoopSolver | None = None,
+    keep: StepFilter | None = None,
+    progress: bool = False,
+) -> DumpResult:
+    """Run ``scenario`` in closed loop and write its instances, manifest and record.
+
+    Parameters
+    ----------
+    scenario
+        The scenario to run.
+    out
+        Output root; files go to ``out/<scenario.name>/``.
+    solver
+        Solver in the loop (default: the high-accuracy reference).
+    keep
+        Step filter (default: every step).
+    progress
+        Show a progress bar.
+
+    Notes
+    -----
+    The manifest is written even if the run is interrupted (``"complete": false``),
+    and lists only the files actually written.
+    """
+    solver = solver or LoopSolver()
+    folder = out / scenario.name
+    stale = list_instances(folder) if folder.is_dir() else []
+    for path in stale:  # a previous dump's files would mix with this one's
+        path.unlink()
+    if stale:
+        logger.info(
+            "removed %d instance files of a previous dump in %s", len(stale), folder
+        )
+    writer = InstanceWriter(folder)
+    manifest = new_manifest(scenario.to_dict(), solver.label)
+
+    def on_step(
+        k: int,
+        problem: Problem,
+        controller: Controller,
+        theta: np.ndarray,
+        u_prev: np.ndarray,
+    ) -> None:
+        if keep is None or keep(k):
+            meta = {"k": np.int64(k), "t": np.float64(k * scenario.tau)}
+            meta["scheme"] = np.str_(controller.scheme)
+            meta.update(controller.metadata(k, theta, u_prev))
+            writer.submit(k, problem, meta)
+
+    loop: ClosedLoopResult | None = None
+    try:
+        loop = simulate(scenario, solver, on_step=on_step, progress=progress)
+    finally:
+        files = writer.close()
+        manifest["files"] = files
+        manifest["complete"] = bool(loop is not None and loop.complete)
+        if loop is not None:
+            loop.record.to_csv(folder / RECORD, index=False)
+            manifest["steps"] = len(loop.record)
+            manifest["metrics"] = loop.metrics.as_dict()
+            manifest["fallbacks"] = {
+                "failed_steps": loop.metrics.failed_steps,
+                "relaxed_steps": loop.metrics.relaxed_steps,
+                "brake_steps": loop.metrics.brake_steps,
+                "failed": [
+                    {"k": int(r.k), "status": r.status, "fallback": r.fallback}
+                    for r in loop.record.itertuples()
+                    if not r.accepted
+                ],
+            }
+        write_manifest(folder, manifest)
+    assert loop is not None
+    return DumpResult(folder=folder, loop=loop, files=files)

@@ -1,0 +1,46 @@
+"""Errors raised on bad input; the CLI turns each into one line and exit status 2."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class QPBenchError(Exception):
+    """Base class of the errors that mean "bad input", not "bug"."""
+
+
+class ScenarioError(QPBenchError):
+    """A scenario file is unreadable or has an invalid field.
+
+    Parameters
+    ----------
+    path
+        The scenario file.
+    field
+        Dotted name of the offending field, e.g. ``"disturbance.delta"``.
+    reason
+        What is wrong with it.
+    """
+
+    def __init__(self, path: Path | str, field: str, reason: str) -> None:
+        self.path = Path(path)
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{self.path}: field '{field}': {reason}")
+
+
+class InstanceError(QPBenchError):
+    """An instance file is corrupt, truncated or inconsistent.
+
+    Parameters
+    ----------
+    path
+        The instance file.
+    reason
+        What is wrong with it.
+    """
+
+    def __init__(self, path: Path | str, reason: str) -> None:
+        self.path = Path(path)
+        self.reason = reason
+        super().__init__(f"{self.path}: {reason}")
