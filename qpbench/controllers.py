@@ -65,9 +65,7 @@ class RHCController:
 
     scheme = "rhc"
 
-    def __init__(
-        self, scenario: Scenario, trajectory: Trajectory, robot: Robot = PANDA
-    ):
+    def __init__(self, scenario: Scenario, trajectory: Trajectory, robot: Robot = PANDA):
         self.tau = scenario.tau
         self.builder = RHCBuilder(scenario.rhc_settings(robot.limits), robot)
         self.trajectory = trajectory
@@ -103,9 +101,7 @@ ControllerFactory = Callable[[Scenario, Trajectory, Robot], Controller]
 CONTROLLERS: dict[str, ControllerFactory] = {"rhc": RHCController}
 
 
-def make_controller(
-    scenario: Scenario, trajectory: Trajectory, robot: Robot = PANDA
-) -> Controller:
+def make_controller(scenario: Scenario, trajectory: Trajectory, robot: Robot = PANDA) -> Controller:
     """The controller of the scenario's scheme."""
     try:
         factory = CONTROLLERS[scenario.scheme]

@@ -48,9 +48,7 @@ def parse_step_filter(every: int = 1, window: str | None = None) -> StepFilter:
             a, b = window.split("-", 1)
             lo, hi = int(a), int(b)
         except ValueError:
-            raise ValueError(
-                f"--steps must look like 195-215, got {window!r}"
-            ) from None
+            raise ValueError(f"--steps must look like 195-215, got {window!r}") from None
     if every < 1:
         raise ValueError(f"--every must be >= 1, got {every}")
 
@@ -95,9 +93,7 @@ def dump_scenario(
     for path in stale:  # a previous dump's files would mix with this one's
         path.unlink()
     if stale:
-        logger.info(
-            "removed %d instance files of a previous dump in %s", len(stale), folder
-        )
+        logger.info("removed %d instance files of a previous dump in %s", len(stale), folder)
     writer = InstanceWriter(folder)
     manifest = new_manifest(scenario.to_dict(), solver.label)
 

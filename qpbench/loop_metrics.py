@@ -80,9 +80,7 @@ def msre(t: np.ndarray, error: np.ndarray, disturbance_time: float | None) -> fl
     return float(np.max(window)) if window.size else math.nan
 
 
-def recovery_time(
-    t: np.ndarray, error: np.ndarray, disturbance_time: float | None
-) -> float:
+def recovery_time(t: np.ndarray, error: np.ndarray, disturbance_time: float | None) -> float:
     """From ``t_d`` to the first instant after it with ``e <= 1e-3`` m [s]."""
     if disturbance_time is None:
         return math.nan

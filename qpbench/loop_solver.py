@@ -96,27 +96,18 @@ class LoopSolver:
                     if initvals is not None and self.name in DUAL_WARM_START:
                         kwargs["init_y"] = init.y
                         kwargs["init_z"] = init.z
-                    solution = solve_problem(
-                        problem, solver=self.name, initvals=initvals, **kwargs
-                    )
+                    solution = solve_problem(problem, solver=self.name, initvals=initvals, **kwargs)
                     found = bool(solution.found)
-                    status = str(
-                        solution.extras.get("status", "found" if found else "failed")
-                    )
+                    status = str(solution.extras.get("status", "found" if found else "failed"))
         except Exception as exc:  # a crashing solver is a failed step, not a crash
-            logger.warning(
-                "solver %s raised %s: %s", self.name, type(exc).__name__, exc
-            )
+            logger.warning("solver %s raised %s: %s", self.name, type(exc).__name__, exc)
             solution = Solution(problem)
             found = False
             status = "error"
         runtime = time.perf_counter() - start
         x = solution.x
         accepted = (
-            found
-            and x is not None
-            and x.shape == problem.q.shape
-            and bool(np.all(np.isfinite(x)))
+            found and x is not None and x.shape == problem.q.shape and bool(np.all(np.isfinite(x)))
         )
         if found and not accepted:
             status = "invalid"

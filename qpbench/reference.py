@@ -104,9 +104,7 @@ def solve_reference(
         if name not in available_solvers:
             continue
         try:
-            solution = solve_problem(
-                problem, solver=name, initvals=initvals, **settings
-            )
+            solution = solve_problem(problem, solver=name, initvals=initvals, **settings)
         except Exception as exc:  # a solver failure is data, not a crash
             attempts[name] = f"error: {type(exc).__name__}: {exc}"
             logger.debug("reference solver %s raised %s", name, exc)

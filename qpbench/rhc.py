@@ -129,9 +129,7 @@ class RHCBuilder:
         self.A = prediction_matrix(s.N, s.Nu, s.tau)
         self.E = accumulation_matrix(s.Nu)
         self.cA = self.A[-1]
-        m_prime = np.vstack(
-            [self.A, -self.A, self.E, -self.E, np.eye(s.Nu), -np.eye(s.Nu)]
-        )
+        m_prime = np.vstack([self.A, -self.A, self.E, -self.E, np.eye(s.Nu), -np.eye(s.Nu)])
         self.M = np.kron(np.eye(p), m_prime)
         self.IE = np.kron(np.eye(p), self.E)
         r1_ie = s.R1_diag[:, None] * self.IE
@@ -186,9 +184,7 @@ class RHCBuilder:
         W = 0.5 * (W + W.T)
         q = 2.0 * (qja.T @ c) + self._q_ie @ np.repeat(u_prev, s.Nu)
         pred = theta[:, None] + np.outer(u_prev, self._steps)  # θ(k) + iτ u(k-1)
-        var = np.concatenate(
-            [-pred, pred, -np.repeat(u_prev[:, None], s.Nu, axis=1)], axis=1
-        )
+        var = np.concatenate([-pred, pred, -np.repeat(u_prev[:, None], s.Nu, axis=1)], axis=1)
         h = self._h_const.copy()
         h[:, : 2 * s.N + 2 * s.Nu] += np.concatenate(
             [var[:, : 2 * s.N], var[:, 2 * s.N :], -var[:, 2 * s.N :]], axis=1
@@ -255,9 +251,7 @@ def settings_from_metadata(meta: Mapping[str, np.ndarray]) -> RHCSettings:
     )
 
 
-def rebuild_from_metadata(
-    meta: Mapping[str, np.ndarray], robot: Robot = PANDA
-) -> Problem:
+def rebuild_from_metadata(meta: Mapping[str, np.ndarray], robot: Robot = PANDA) -> Problem:
     """Rebuild the QP of an instance file from its metadata alone."""
     settings = settings_from_metadata(meta)
     return build_qp(meta["theta"], meta["u_prev"], meta["r_d"], settings, robot)

@@ -71,9 +71,7 @@ class JointLimits:
 
 def _panda_limits() -> JointLimits:
     theta_max = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
-    theta_min = np.array(
-        [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973]
-    )
+    theta_min = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
     dtheta_max = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
     ddtheta_max = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
     return JointLimits(
@@ -148,9 +146,7 @@ class Robot:
             ca, sa = math.cos(alpha), math.sin(alpha)
             ct, st = cos_t[i], sin_t[i]
             # RotX(alpha) RotZ(theta), written out.
-            step = np.array(
-                [[ct, -st, 0.0], [ca * st, ca * ct, -sa], [sa * st, sa * ct, ca]]
-            )
+            step = np.array([[ct, -st, 0.0], [ca * st, ca * ct, -sa], [sa * st, sa * ct, ca]])
             pos = pos + a * rot[:, 0]
             rot = rot @ step
             pos = pos + rot[:, 2] * d

@@ -89,26 +89,22 @@ class Scenario:
     @property
     def n_steps(self) -> int:
         """Number of sampling steps, ``round(duration / tau)``."""
-        return int(round(self.duration / self.tau))
+        return round(self.duration / self.tau)
 
     @property
     def disturbance_step(self) -> int | None:
         """Index ``k`` at which θ(k) includes the disturbance, or None."""
         if self.disturbance is None:
             return None
-        return int(round(self.disturbance.time / self.tau))
+        return round(self.disturbance.time / self.tau)
 
     def rhc_settings(self, limits: JointLimits) -> RHCSettings:
         """RHC settings with scalar weights expanded to diagonals."""
-        return RHCSettings.from_weights(
-            self.tau, self.N, self.Nu, self.Q, self.R1, self.R2, limits
-        )
+        return RHCSettings.from_weights(self.tau, self.N, self.Nu, self.Q, self.R1, self.R2, limits)
 
     def make_trajectory(self, origin: np.ndarray) -> Trajectory:
         """The desired path, starting at ``origin`` [m], with period ``duration``."""
-        return make_trajectory(
-            self.trajectory.kind, origin, self.duration, self.trajectory.radius
-        )
+        return make_trajectory(self.trajectory.kind, origin, self.duration, self.trajectory.radius)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form, as written into manifests."""
@@ -194,9 +190,7 @@ def _check_number(path: Path, name: str, value: Any, kind: type, check: Check) -
     return value
 
 
-def _check_keys(
-    path: Path, table: Mapping[str, Any], allowed: set[str], prefix: str
-) -> None:
+def _check_keys(path: Path, table: Mapping[str, Any], allowed: set[str], prefix: str) -> None:
     for key in table:
         if key not in allowed:
             raise ScenarioError(
@@ -206,16 +200,12 @@ def _check_keys(
             )
 
 
-def scenario_from_dict(
-    data: Mapping[str, Any], path: Path | str = "<dict>"
-) -> Scenario:
+def scenario_from_dict(data: Mapping[str, Any], path: Path | str = "<dict>") -> Scenario:
     """Validate a parsed scenario table and build a :class:`Scenario`."""
     path = Path(path)
     scheme = data.get("scheme", "rhc")
     if not isinstance(scheme, str) or scheme not in SCHEMES:
-        raise ScenarioError(
-            path, "scheme", f"must be one of {', '.join(SCHEMES)}, got {scheme!r}"
-        )
+        raise ScenarioError(path, "scheme", f"must be one of {', '.join(SCHEMES)}, got {scheme!r}")
     allowed = {
         "name",
         "scheme",
@@ -234,9 +224,7 @@ def scenario_from_dict(
         raise ScenarioError(path, "name", f"must match [a-z0-9_-]+, got {name!r}")
     description = data.get("description", "")
     if not isinstance(description, str):
-        raise ScenarioError(
-            path, "description", f"must be a string, got {description!r}"
-        )
+        raise ScenarioError(path, "description", f"must be a string, got {description!r}")
     values: dict[str, Any] = {}
     for key, (kind, check) in _TOP_FIELDS.items():
         if key in data:
@@ -259,9 +247,7 @@ def scenario_from_dict(
         kind = table.get("kind", "flower")
         if kind not in TRAJECTORY_KINDS:
             known = ", ".join(sorted(TRAJECTORY_KINDS))
-            raise ScenarioError(
-                path, "trajectory.kind", f"must be one of {known}, got {kind!r}"
-            )
+            raise ScenarioError(path, "trajectory.kind", f"must be one of {known}, got {kind!r}")
         radius = _check_number(
             path, "trajectory.radius", table.get("radius", 0.1), float, _positive
         )
@@ -276,9 +262,7 @@ def scenario_from_dict(
         for key in ("time", "delta"):
             if key not in table:
                 raise ScenarioError(path, f"disturbance.{key}", "missing (required)")
-        time = _check_number(
-            path, "disturbance.time", table["time"], float, _non_negative
-        )
+        time = _check_number(path, "disturbance.time", table["time"], float, _non_negative)
         if time >= duration:
             raise ScenarioError(
                 path, "disturbance.time", f"must be < duration ({duration}), got {time}"

@@ -113,9 +113,7 @@ def simulate(
     tau = scenario.tau
     n = scenario.n_steps
     k_dist = scenario.disturbance_step
-    delta = (
-        None if scenario.disturbance is None else np.asarray(scenario.disturbance.delta)
-    )
+    delta = None if scenario.disturbance is None else np.asarray(scenario.disturbance.delta)
 
     thetas = np.full((n, p), np.nan)
     inputs = np.full((n, p), np.nan)
@@ -133,9 +131,7 @@ def simulate(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(
-            total=n, desc=f"{scenario.name} [{solver.label}]", unit="step", leave=False
-        )
+        bar = tqdm(total=n, desc=f"{scenario.name} [{solver.label}]", unit="step", leave=False)
     previous: Solution | None = None
     done = 0
     complete = False
@@ -154,9 +150,7 @@ def simulate(
                 previous = outcome.solution
             else:
                 relaxed = controller.relaxed(problem)
-                second = (
-                    solver.solve(relaxed, previous) if relaxed is not None else None
-                )
+                second = solver.solve(relaxed, previous) if relaxed is not None else None
                 if second is not None:
                     elapsed += second.runtime
                 if second is not None and second.accepted:
@@ -169,9 +163,7 @@ def simulate(
                     du = _brake(u_prev, tau, robot)
                     previous = None
                     outcome_used = None
-                logger.info(
-                    "%s step %d: %s -> fallback %s", scenario.name, k, status, fallback
-                )
+                logger.info("%s step %d: %s -> fallback %s", scenario.name, k, status, fallback)
             accepted_flags[k] = outcome.accepted
             statuses.append(status)
             fallbacks.append(fallback)

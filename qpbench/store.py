@@ -124,15 +124,11 @@ class _MemberCache:
         return member
 
 
-def _member_arrays(
-    problem: Problem, meta: dict[str, np.ndarray]
-) -> dict[str, np.ndarray]:
+def _member_arrays(problem: Problem, meta: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     arrays: dict[str, np.ndarray] = {}
     for key in QP_KEYS:
         value = getattr(problem, key)
-        arrays[key] = (
-            np.array(None) if value is None else np.asarray(value, dtype=np.float64)
-        )
+        arrays[key] = np.array(None) if value is None else np.asarray(value, dtype=np.float64)
     for key, value in meta.items():
         if key in arrays:
             raise ValueError(f"metadata key {key!r} clashes with a QP key")
@@ -215,9 +211,7 @@ def instance_bytes(
     ``np.load`` and ``qpsolvers.Problem.load`` read it.
     """
     members = [
-        cache.get(key, array)
-        if cache is not None
-        else _Member.of(key + ".npy", _npy(array))
+        cache.get(key, array) if cache is not None else _Member.of(key + ".npy", _npy(array))
         for key, array in _member_arrays(problem, meta).items()
     ]
     return _zip(members)
@@ -271,9 +265,7 @@ class InstanceWriter:
     def __init__(self, folder: Path, max_pending: int = 64, workers: int = 2) -> None:
         self.folder = folder
         folder.mkdir(parents=True, exist_ok=True)
-        self._pool = ThreadPoolExecutor(
-            max_workers=workers, thread_name_prefix="qpbench-dump"
-        )
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="qpbench-dump")
         self._slots = threading.Semaphore(max_pending)
         self._futures: list[tuple[int, str, Future[str]]] = []
         self._cache = _MemberCache()
@@ -312,9 +304,7 @@ class InstanceWriter:
 def write_manifest(folder: Path, manifest: dict[str, Any]) -> Path:
     """Write ``manifest.json`` atomically."""
     path = folder / MANIFEST
-    write_atomic(
-        path, (json.dumps(manifest, indent=1, default=_json_default) + "\n").encode()
-    )
+    write_atomic(path, (json.dumps(manifest, indent=1, default=_json_default) + "\n").encode())
     return path
 
 
@@ -346,9 +336,7 @@ def read_manifest(folder: Path) -> dict[str, Any]:
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
-        raise InstanceError(
-            path, "no manifest.json (not a qpbench dump folder?)"
-        ) from None
+        raise InstanceError(path, "no manifest.json (not a qpbench dump folder?)") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InstanceError(path, f"manifest is not valid JSON: {exc}") from exc
 
@@ -421,9 +409,7 @@ def read_instance(path: Path | str) -> StoredInstance:
         ValueError,
         KeyError,
     ) as exc:
-        raise InstanceError(
-            path, f"unreadable .npz (truncated or corrupt): {exc}"
-        ) from exc
+        raise InstanceError(path, f"unreadable .npz (truncated or corrupt): {exc}") from exc
 
     for key in _REQUIRED:
         if arrays[key] is None:
@@ -432,18 +418,14 @@ def read_instance(path: Path | str) -> StoredInstance:
     q = _float_array(path, "q", arrays["q"], 1)
     n = q.shape[0]
     if P.shape != (n, n):
-        raise InstanceError(
-            path, f"'P' has shape {P.shape}, expected ({n}, {n}) from q"
-        )
+        raise InstanceError(path, f"'P' has shape {P.shape}, expected ({n}, {n}) from q")
     scale = max(1.0, float(np.max(np.abs(P))) if P.size else 1.0)
     if np.max(np.abs(P - P.T), initial=0.0) > 1e-9 * scale:
         raise InstanceError(path, "'P' is not symmetric")
     out: dict[str, np.ndarray | None] = {"P": P, "q": q}
     for mat, vec in (("G", "h"), ("A", "b")):
         if (arrays[mat] is None) != (arrays[vec] is None):
-            raise InstanceError(
-                path, f"'{mat}' and '{vec}' must both be present or None"
-            )
+            raise InstanceError(path, f"'{mat}' and '{vec}' must both be present or None")
         if arrays[mat] is None:
             out[mat] = out[vec] = None
             continue
@@ -461,9 +443,7 @@ def read_instance(path: Path | str) -> StoredInstance:
             continue
         bound = np.asarray(arrays[key], dtype=np.float64)
         if bound.shape != (n,) or np.isnan(bound).any():
-            raise InstanceError(
-                path, f"'{key}' must be ({n},) without NaN, got {bound.shape}"
-            )
+            raise InstanceError(path, f"'{key}' must be ({n},) without NaN, got {bound.shape}")
         out[key] = bound
     problem = Problem(
         P=out["P"],

@@ -153,9 +153,7 @@ TRAJECTORY_KINDS: dict[str, Callable[..., Trajectory]] = {
 }
 
 
-def make_trajectory(
-    kind: str, origin: ArrayLike, period: float, radius: float
-) -> Trajectory:
+def make_trajectory(kind: str, origin: ArrayLike, period: float, radius: float) -> Trajectory:
     """Build a trajectory of a registered kind.
 
     Parameters
@@ -175,6 +173,4 @@ def make_trajectory(
         known = ", ".join(sorted(TRAJECTORY_KINDS))
         raise ValueError(f"unknown trajectory kind {kind!r}; known: {known}") from None
     o = np.asarray(origin, dtype=float)
-    return factory(
-        origin=(float(o[0]), float(o[1]), float(o[2])), period=period, radius=radius
-    )
+    return factory(origin=(float(o[0]), float(o[1]), float(o[2])), period=period, radius=radius)
