@@ -2,9 +2,9 @@
 
 A controller builds a :class:`qpsolvers.Problem` from ``(k, θ(k), u(k-1))``,
 turns a solution into the increment ``Δu(k)`` of the joint velocity
-``u(k) = u(k-1) + Δu(k)`` applied during ``[kτ, (k+1)τ)``, and offers a relaxed QP for the first fallback of SPEC
-section 3. The RHC scheme (9) is here; other schemes register in
-:data:`CONTROLLERS`.
+``u(k) = u(k-1) + Δu(k)`` applied during ``[kτ, (k+1)τ)``, and offers a
+relaxed QP for the first fallback of SPEC section 3. The RHC scheme (9) is
+here; other schemes register in :data:`CONTROLLERS`.
 """
 
 from __future__ import annotations
