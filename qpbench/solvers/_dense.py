@@ -138,9 +138,7 @@ def to_dense(problem: qpsolvers.Problem) -> DenseQP:
     )
 
 
-def split_duals(
-    qp: DenseQP, mu: np.ndarray
-) -> tuple[np.ndarray | None, np.ndarray | None]:
+def split_duals(qp: DenseQP, mu: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Map the folded multipliers back to qpsolvers' ``z`` and ``z_box``.
 
     Parameters
@@ -170,9 +168,7 @@ def split_duals(
     return z, z_box
 
 
-def join_duals(
-    qp: DenseQP, z: np.ndarray | None, z_box: np.ndarray | None
-) -> np.ndarray:
+def join_duals(qp: DenseQP, z: np.ndarray | None, z_box: np.ndarray | None) -> np.ndarray:
     """Inverse of :func:`split_duals`: folded multipliers from ``z``, ``z_box``.
 
     Missing parts are zero; negative parts are clipped to zero.

@@ -61,9 +61,7 @@ def phi_eta(s: np.ndarray, mu: np.ndarray, eta: float, out: np.ndarray) -> None:
 
 
 @njit
-def _jac_diag(
-    s: np.ndarray, mu: np.ndarray, eta: float, ds: np.ndarray, dm: np.ndarray
-) -> None:
+def _jac_diag(s: np.ndarray, mu: np.ndarray, eta: float, ds: np.ndarray, dm: np.ndarray) -> None:
     for i in range(s.shape[0]):
         a = s[i]
         c = mu[i]
@@ -83,6 +81,10 @@ def _jac_diag(
 def _chol(M: np.ndarray, reg0: float) -> tuple[np.ndarray, float]:
     """Cholesky factor of ``M + reg·I``, increasing ``reg`` from 0 on failure."""
     k = M.shape[0]
+    try:
+        return np.linalg.cholesky(M), 0.0
+    except Exception:  # noqa: BLE001 - numba can only catch bare exceptions
+        pass
     reg = 0.0
     scale = 1.0
     for i in range(k):
@@ -219,7 +221,7 @@ def rnn_newton(
     VA = np.zeros((me, n))
     for i in range(me):
         _fwd(Lp, A[i], VA[i])
-    VG = np.zeros((mi, n))
+    VG = np.empty((mi, n))
     have = np.zeros(mi, dtype=np.bool_)
 
     s = np.empty(mi)
@@ -402,9 +404,7 @@ def rnn_newton(
         alpha = 1.0
         accepted = False
         for _ls in range(40):
-            m_new = _merit_at(
-                alpha, r1, dr1, r2, dr2, s, Gdx, mu, dmu, t3, eta, s_tr, mu_tr, r3_tr
-            )
+            m_new = _merit_at(alpha, r1, dr1, r2, dr2, s, Gdx, mu, dmu, t3, eta, s_tr, mu_tr, r3_tr)
             if m_new <= (1.0 - 2.0 * sigma * alpha) * merit:
                 accepted = True
                 break

@@ -62,7 +62,7 @@ import scipy.linalg as sla
 from scipy.integrate import solve_ivp
 
 from ._dense import DenseQP, join_duals, split_duals, to_dense
-from .certificates import infeasibility_status
+from .certificates import infeasibility_status, primal_infeasible
 
 logger = logging.getLogger(__name__)
 
@@ -216,7 +216,14 @@ def _converged(
                 break
         if it >= st.max_iter:
             break
-        z = (1.0 - beta) * z + beta * np.maximum(z + c - H @ z, 0.0)
+        z_new = (1.0 - beta) * z + beta * np.maximum(z + c - H @ z, 0.0)
+        if it % 1000 == 999:
+            dz = z_new - z
+            if primal_infeasible(qp, net.lam_g @ dz, dz):
+                z = z_new
+                status = "primal_infeasible"
+                break
+        z = z_new
         it += 1
     return z, status, it, it * beta / st.gamma
 
@@ -285,9 +292,7 @@ def dnn_solve_problem(
         else:
             z, status, iters, pseudo_time = _realtime(net, z, st)
         x, lam = net.output(z)
-    finite = bool(
-        np.all(np.isfinite(x)) and np.all(np.isfinite(z)) and np.all(np.isfinite(lam))
-    )
+    finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(z)) and np.all(np.isfinite(lam)))
     sol = qpsolvers.Solution(problem)
     if not finite:
         status = "nonfinite"

@@ -253,7 +253,7 @@ def _run_realtime(
         rnn_newton(
             qp.P, qp.q, qp.A, qp.b, qp.G, qp.h, xs, ls, ms,
             target[:n], target[n : n + me], target[n + me :],
-            st.eta, tol, 0.0, 0.0, 0.0, False, st.max_iter, info, direction,
+            st.eta, tol, 0.0, 0.0, 0.0, False, min(st.max_iter, 30), info, direction,
         )  # fmt: skip
         iters += int(info[1])
         if info[0] == ST_CONVERGED:
@@ -264,12 +264,12 @@ def _run_realtime(
         elif dt > min_dt:
             dt *= 0.5
         else:
-            # accept the best effort and report it
+            # the flow cannot be followed (e.g. an infeasible problem, where e
+            # cannot decay): keep the best effort and end the window
             if np.all(np.isfinite(xs)) and np.all(np.isfinite(ms)):
                 x[:], lam[:], mu[:] = xs, ls, ms
-            t += dt
-            substeps += 1
             status = ST_STALLED
+            break
     info[0] = status
     info[1] = iters
     e = error_function(qp, x, lam, mu, st.eta)
@@ -336,9 +336,7 @@ def rnn_solve_problem(
     status = "time_limit" if code == -1 else _STATUS[code]
     if st.mode == "realtime" and code == ST_CONVERGED:
         status = "realtime"
-    finite = bool(
-        np.all(np.isfinite(x)) and np.all(np.isfinite(lam)) and np.all(np.isfinite(mu))
-    )
+    finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(lam)) and np.all(np.isfinite(mu)))
     if not finite:
         status = "nonfinite"
     if status not in ("solved", "realtime"):
