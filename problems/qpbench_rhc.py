@@ -1,0 +1,118 @@
+"""qpbenchmark test set of the qpbench RHC instances.
+
+Run qpbenchmark's own benchmark on a qpbench dump directory::
+
+    QPBENCH_DUMP_DIR=dumps qpbenchmark problems/qpbench_rhc.py run
+    QPBENCH_DUMP_DIR=dumps qpbenchmark problems/qpbench_rhc.py list_problems
+
+or ``python problems/qpbench_rhc.py run`` (results then go to
+``problems/results/qpbench_rhc.parquet``). The dump directory is
+``$QPBENCH_DUMP_DIR`` if set, else ``dumps/`` in the current directory (the
+default of ``qpbench dump --out``). ``$QPBENCH_SCENARIOS`` (comma-separated)
+restricts the scenarios and ``$QPBENCH_MAX_STEPS`` the steps per scenario.
+
+Each step file ``<scenario>/step_NNNNN.npz`` becomes a problem named
+``<scenario>_step_NNNNN``. Files that fail qpbench's validation are skipped
+with a warning. The tolerances follow qpbench's SPEC section 6, which differs
+from qpbenchmark's own default in one place: ``default`` is judged at 1e-3
+(qpbenchmark judges it at 1). qpbenchmark applies its own solver settings
+(``eps_abs``, relative tolerances at 0) at each level, as qpbench does.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import qpbenchmark
+from qpbenchmark import Problem, Tolerance
+from qpbenchmark.benchmark import main
+
+from qpbench import instances
+from qpbench.errors import InstanceError
+
+logger = logging.getLogger(__name__)
+
+DUMP_DIR_ENV = "QPBENCH_DUMP_DIR"
+DEFAULT_DUMP_DIR = "dumps"
+RUNTIME_LIMIT = 10.0  # s, per solve
+
+
+def dump_dir() -> Path:
+    """The dump directory this test set reads."""
+    return Path(os.environ.get(DUMP_DIR_ENV, DEFAULT_DUMP_DIR))
+
+
+def problem_name(instance: str) -> str:
+    """``fig1/step_00012.npz`` → ``fig1_step_00012``."""
+    return instance.removesuffix(".npz").replace("/", "_")
+
+
+class QpbenchRhc(qpbenchmark.TestSet):
+    """Receding-horizon control QPs of a Panda arm (qpbench dumps)."""
+
+    @property
+    def description(self) -> str:
+        """Test set description."""
+        return (
+            "QPs of a receding-horizon controller of a 7-joint Panda arm tracking "
+            f"a path (qpbench dumps from {dump_dir()})."
+        )
+
+    @property
+    def title(self) -> str:
+        """Report title."""
+        return "qpbench receding-horizon control test set"
+
+    @property
+    def sparse_only(self) -> bool:
+        """Dense QPs: every solver may run."""
+        return False
+
+    def define_tolerances(self, runtime: float = RUNTIME_LIMIT) -> None:
+        """Tolerances of SPEC section 6 (``default`` judged at 1e-3)."""
+        levels = {
+            "default": 1e-3,
+            "low_accuracy": 1e-3,
+            "mid_accuracy": 1e-6,
+            "high_accuracy": 1e-9,
+        }
+        self.tolerances = {
+            name: Tolerance(primal=eps, dual=eps, gap=eps, runtime=runtime)
+            for name, eps in levels.items()
+        }
+
+    def instance_refs(self) -> list[instances.InstanceRef]:
+        """The step files this test set yields, filtered by the environment."""
+        root = dump_dir()
+        if not root.is_dir():
+            logger.warning("dump directory %s does not exist", root)
+            return []
+        refs = instances.discover(root)
+        scenarios = os.environ.get("QPBENCH_SCENARIOS")
+        if scenarios:
+            wanted = {s.strip() for s in scenarios.split(",")}
+            refs = [r for r in refs if r.scenario in wanted]
+        max_steps = os.environ.get("QPBENCH_MAX_STEPS")
+        if max_steps:
+            refs = [r for r in refs if r.step < int(max_steps)]
+        return refs
+
+    def __iter__(self) -> Iterator[Problem]:
+        """Yield the valid instances as named qpbenchmark problems."""
+        for ref in self.instance_refs():
+            try:
+                qp = instances.read(ref.path).problem
+            except InstanceError as exc:
+                logger.warning("skipping %s: %s", ref.name, exc.reason)
+                continue
+            yield Problem.from_qpsolvers(qp, problem_name(ref.name))
+
+
+if __name__ == "__main__":
+    here = Path(__file__).resolve().parent
+    main(
+        test_set_path=here / "qpbench_rhc.py", results_path=here / "results" / "qpbench_rhc.parquet"
+    )
