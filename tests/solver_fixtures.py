@@ -79,31 +79,45 @@ def infeasible_qp() -> qpsolvers.Problem:
 
 
 def rhc_sequence(
-    tau: float, N: int, Nu: int, steps: int, t0: float = 2.0, u0_scale: float = 0.0
+    tau: float,
+    N: int,
+    Nu: int,
+    steps: int,
+    t0: float = 0.0,
+    acc_scale: float = 1.0,
+    stride: int = 1,
 ) -> list[qpsolvers.Problem]:
     """Consecutive RHC QPs (10) of a short closed loop on the flower path.
 
-    The loop starts at the paper's θ(0) with ``u(-1) = u0_scale·dθ+`` and
-    tracks the flower path from ``t0`` on (period 10 s), solving each QP with
-    Clarabel at high accuracy. Starting mid-path with a velocity makes the
-    limits and the terminal constraint matter.
+    The loop starts at rest at the paper's θ(0) and tracks the flower path
+    (period 10 s) from ``t0`` on, solving each QP with quadprog (exact active
+    set). ``acc_scale < 1`` shrinks the acceleration limits so that they become
+    active; every ``stride``-th QP is returned.
     """
     from qpbench.rhc import RHCSettings, build_qp
     from qpbench.robot import PANDA, THETA0
     from qpbench.trajectory import make_trajectory
 
-    limits = PANDA.limits
+    import dataclasses
+
+    lim = PANDA.limits
+    limits = dataclasses.replace(
+        lim,
+        ddtheta_min=acc_scale * np.asarray(lim.ddtheta_min, dtype=float),
+        ddtheta_max=acc_scale * np.asarray(lim.ddtheta_max, dtype=float),
+    )
     settings = RHCSettings.from_weights(tau, N, Nu, 100.0, 0.1, 0.1, limits)
     theta = THETA0.copy()
-    u = u0_scale * np.asarray(limits.dtheta_max, dtype=float)
+    u = np.zeros(7)
     traj = make_trajectory("flower", PANDA.fk(theta), 10.0, 0.1)
     out = []
     for k in range(steps):
         t = t0 + k * tau
         r_d = np.array([traj.position(t + (i + 1) * tau) for i in range(N)])
         pb = build_qp(theta, u, r_d, settings)
-        out.append(pb)
-        sol = qpsolvers.solve_problem(pb, "proxqp", eps_abs=1e-10, eps_rel=0.0)
+        if k % stride == 0:
+            out.append(pb)
+        sol = qpsolvers.solve_problem(pb, "quadprog")
         if not sol.found or sol.x is None:
             break
         du = sol.x.reshape(7, Nu)[:, 0]

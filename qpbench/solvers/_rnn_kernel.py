@@ -83,7 +83,7 @@ def _chol(M: np.ndarray, reg0: float) -> tuple[np.ndarray, float]:
     k = M.shape[0]
     try:
         return np.linalg.cholesky(M), 0.0
-    except Exception:  # noqa: BLE001 - numba can only catch bare exceptions
+    except Exception:
         pass
     reg = 0.0
     scale = 1.0

@@ -1,0 +1,202 @@
+"""Tests of the RNN model (14) as a QP solver (converged and real-time modes)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import qpsolvers
+import scipy.sparse as spa
+from solver_fixtures import (
+    degenerate_qp,
+    infeasible_qp,
+    random_qp,
+    rhc_sequence,
+    sample_problems,
+)
+
+from qpbench.solvers import register_solvers, rnn_solve_problem
+
+# one tolerance table: (‖x - x*‖∞, each SPEC §6 residual)
+TOL = {
+    "converged": (1e-7, 1e-8),
+    "eps_mid": (1e-3, 1e-6),
+    "realtime_final": (1e-6, 1e-6),
+}
+
+RANDOM_SHAPES = [
+    # n, me, mi, box
+    (5, 0, 0, True),
+    (10, 2, 0, False),
+    (10, 0, 15, False),
+    (20, 3, 30, True),
+    (35, 3, 60, True),
+    (40, 0, 80, False),
+]
+
+
+def reference(problem: qpsolvers.Problem) -> qpsolvers.Solution:
+    """High-accuracy reference (SPEC §6: own residuals ≤ 1e-9): quadprog, Clarabel, ProxQP."""
+    attempts = [
+        ("quadprog", {}),
+        ("clarabel", {"tol_gap_abs": 1e-12, "tol_gap_rel": 0.0, "tol_feas": 1e-12}),
+        ("proxqp", {"eps_abs": 1e-10, "eps_rel": 0.0}),
+    ]
+    for solver, settings in attempts:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ref = qpsolvers.solve_problem(problem, solver, **settings)
+        if ref.found and ref.is_optimal(1e-9):
+            return ref
+    raise AssertionError("no reference solver reached residuals <= 1e-9")
+
+
+def assert_matches(sol: qpsolvers.Solution, ref: qpsolvers.Solution, key: str) -> None:
+    x_tol, r_tol = TOL[key]
+    assert sol.found, sol.extras
+    assert np.all(np.isfinite(sol.x))
+    assert np.max(np.abs(sol.x - ref.x)) <= x_tol
+    assert sol.primal_residual() <= r_tol
+    assert sol.dual_residual() <= r_tol
+    assert sol.duality_gap() <= r_tol
+
+
+@pytest.fixture(scope="module")
+def fig1_seq() -> list[qpsolvers.Problem]:
+    return rhc_sequence(0.01, 5, 5, steps=40, acc_scale=0.003, stride=4)
+
+
+@pytest.fixture(scope="module")
+def experiment_seq() -> list[qpsolvers.Problem]:
+    return rhc_sequence(0.001, 18, 12, steps=40, acc_scale=0.01, stride=5)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize(("n", "me", "mi", "box"), RANDOM_SHAPES)
+def test_random_converged(n: int, me: int, mi: int, box: bool, seed: int) -> None:
+    problem = random_qp(n, me, mi, box=box, seed=seed)
+    sol = rnn_solve_problem(problem)
+    assert_matches(sol, reference(problem), "converged")
+    assert sol.extras["status"] == "solved"
+    assert sol.extras["e_inf"] <= 1e-6
+    if box:
+        assert sol.z_box is not None and sol.z_box.shape == (n,)
+
+
+@pytest.mark.parametrize("kind", ["weak", "duplicate", "both"])
+def test_degenerate(kind: str) -> None:
+    problem = degenerate_qp(kind)
+    assert_matches(rnn_solve_problem(problem), reference(problem), "converged")
+
+
+def test_warm_start_from_solution_is_immediate() -> None:
+    problem = random_qp(20, 3, 30, seed=4)
+    sol = rnn_solve_problem(problem)
+    again = rnn_solve_problem(
+        problem, initvals=sol.x, init_y=sol.y, init_z=sol.z, init_z_box=sol.z_box
+    )
+    assert again.found and again.extras["iterations"] <= 1
+
+
+@pytest.mark.parametrize("eps", [1e-3, 1e-6])
+def test_eps_abs(eps: float) -> None:
+    problem = random_qp(20, 3, 30, seed=5)
+    sol = rnn_solve_problem(problem, eps_abs=eps, eps_rel=0.0)
+    assert sol.found
+    assert max(sol.primal_residual(), sol.dual_residual(), sol.duality_gap()) <= eps
+
+
+def test_sparse_input_and_limits() -> None:
+    dense = random_qp(10, 2, 12, seed=6)
+    problem = qpsolvers.Problem(
+        spa.csc_matrix(dense.P), dense.q, spa.csc_matrix(dense.G), dense.h,
+        spa.csc_matrix(dense.A), dense.b, dense.lb, dense.ub,
+    )  # fmt: skip
+    assert_matches(rnn_solve_problem(problem), reference(dense), "converged")
+    short = rnn_solve_problem(dense, max_iter=1)
+    assert not short.found and short.extras["status"] == "max_iter"
+    timed = rnn_solve_problem(dense, time_limit=10.0)
+    assert timed.found
+
+
+def test_infeasible() -> None:
+    for mode in ("converged", "realtime"):
+        sol = rnn_solve_problem(infeasible_qp(), mode=mode)
+        assert sol.found is False
+        assert sol.extras["status"] == "primal_infeasible"
+        assert sol.x is None or np.all(np.isfinite(sol.x))
+
+
+def test_unbounded() -> None:
+    P = np.diag([1.0, 0.0])
+    q = np.array([0.0, -1.0])
+    G = np.array([[1.0, 0.0]])
+    problem = qpsolvers.Problem(P, q, G, np.array([1.0]))
+    sol = rnn_solve_problem(problem)
+    assert sol.found is False
+    assert sol.extras["status"] in ("dual_infeasible", "max_iter", "stalled")
+    assert sol.x is None or np.all(np.isfinite(sol.x))
+
+
+def test_registered_with_qpsolvers() -> None:
+    register_solvers()
+    assert "rnn" in qpsolvers.available_solvers
+    assert "rnn" in qpsolvers.dense_solvers
+    problem = random_qp(8, 1, 6, seed=8)
+    sol = qpsolvers.solve_problem(problem, solver="rnn")
+    assert_matches(sol, reference(problem), "converged")
+    x = qpsolvers.solve_qp(
+        problem.P, problem.q, problem.G, problem.h, problem.A, problem.b, solver="rnn"
+    )
+    assert x is not None
+
+
+@pytest.mark.parametrize("family", ["fig1", "experiment"])
+def test_rhc_converged_cold_and_warm(family: str, request: pytest.FixtureRequest) -> None:
+    seq = request.getfixturevalue(f"{family}_seq")
+    prev = None
+    for problem in seq:
+        ref = reference(problem)
+        assert_matches(rnn_solve_problem(problem), ref, "converged")
+        if prev is not None:
+            warm = rnn_solve_problem(problem, initvals=prev.x, init_y=prev.y, init_z=prev.z)
+            assert_matches(warm, ref, "converged")
+        prev = ref
+
+
+def test_rhc_realtime_window(fig1_seq: list[qpsolvers.Problem]) -> None:
+    """Real-time mode: e decays like the exact flow, exp(-2κγτ) = e⁻⁶ per window."""
+    problem = fig1_seq[-1]
+    ref = reference(problem)
+    state: dict = {}
+    e_prev = None
+    for _ in range(4):
+        sol = rnn_solve_problem(problem, mode="realtime", **state)
+        assert sol.found and sol.extras["status"] == "realtime"
+        assert sol.extras["pseudo_time"] == pytest.approx(0.01)
+        if e_prev is not None and e_prev > 1e-8:
+            assert sol.extras["e_inf"] <= 1.2 * np.exp(-6.0) * e_prev
+        e_prev = sol.extras["e_inf"]
+        state = {"initvals": sol.x, "init_y": sol.y, "init_z": sol.z}
+    assert np.max(np.abs(sol.x - ref.x)) <= TOL["realtime_final"][0]
+
+
+def test_realtime_exact_flow_on_small_error() -> None:
+    """Starting near the solution, one window scales e by exp(-2κγ·window)."""
+    problem = random_qp(10, 2, 10, seed=9)
+    sol = rnn_solve_problem(problem)
+    x0 = sol.x + 1e-6
+    kw = {"init_y": sol.y, "init_z": sol.z, "init_z_box": sol.z_box}
+    a = rnn_solve_problem(problem, initvals=x0, mode="realtime", window=0.0, **kw)
+    b = rnn_solve_problem(problem, initvals=x0, mode="realtime", window=0.002, **kw)
+    ratio = b.extras["e_inf"] / a.extras["e_inf"]
+    assert ratio == pytest.approx(np.exp(-2 * 3 * 100 * 0.002), rel=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("name", "problem"),
+    sample_problems() or [pytest.param("none", None, marks=pytest.mark.skip("no samples"))],
+)
+def test_samples(name: str, problem: qpsolvers.Problem) -> None:
+    assert_matches(rnn_solve_problem(problem), reference(problem), "converged")
