@@ -94,11 +94,11 @@ def rhc_sequence(
     set). ``acc_scale < 1`` shrinks the acceleration limits so that they become
     active; every ``stride``-th QP is returned.
     """
+    import dataclasses
+
     from qpbench.rhc import RHCSettings, build_qp
     from qpbench.robot import PANDA, THETA0
     from qpbench.trajectory import make_trajectory
-
-    import dataclasses
 
     lim = PANDA.limits
     limits = dataclasses.replace(
