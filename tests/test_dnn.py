@@ -7,9 +7,10 @@ import warnings
 import numpy as np
 import pytest
 import qpsolvers
-from solver_fixtures import degenerate_qp, infeasible_qp, random_qp, rhc_sequence
 
 from qpbench.solvers import dnn_solve_problem, register_solvers
+
+from .solver_fixtures import degenerate_qp, infeasible_qp, random_qp, rhc_sequence
 
 # one tolerance table: (settings, ‖x - x*‖∞, each SPEC §6 residual).
 # The DNN converges linearly (projected-gradient rate on the dual), so it is

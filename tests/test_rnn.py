@@ -8,15 +8,16 @@ import numpy as np
 import pytest
 import qpsolvers
 import scipy.sparse as spa
-from solver_fixtures import (
+
+from qpbench.solvers import register_solvers, rnn_solve_problem
+
+from .solver_fixtures import (
     degenerate_qp,
     infeasible_qp,
     random_qp,
     rhc_sequence,
     sample_problems,
 )
-
-from qpbench.solvers import register_solvers, rnn_solve_problem
 
 # one tolerance table: (‖x - x*‖∞, each SPEC §6 residual)
 TOL = {

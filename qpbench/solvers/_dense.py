@@ -103,16 +103,16 @@ def to_dense(problem: qpsolvers.Problem) -> DenseQP:
             rows_G.append(G0[g_rows])
             rows_h.append(h0[g_rows])
     lb_idx = ub_idx = empty
-    eye = np.eye(n)
+    eye = np.eye(n) if (problem.lb is not None or problem.ub is not None) else None
     if problem.lb is not None:
         lb = _dense(problem.lb).reshape(-1)
         lb_idx = np.flatnonzero(lb > -np.inf)
-        rows_G.append(-eye[lb_idx])
+        rows_G.append(-eye[lb_idx])  # type: ignore[index]
         rows_h.append(-lb[lb_idx])
     if problem.ub is not None:
         ub = _dense(problem.ub).reshape(-1)
         ub_idx = np.flatnonzero(ub < np.inf)
-        rows_G.append(eye[ub_idx])
+        rows_G.append(eye[ub_idx])  # type: ignore[index]
         rows_h.append(ub[ub_idx])
     if not rows_G:
         G = np.zeros((0, n))

@@ -336,7 +336,7 @@ def rnn_solve_problem(
     status = "time_limit" if code == -1 else _STATUS[code]
     if st.mode == "realtime" and code == ST_CONVERGED:
         status = "realtime"
-    finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(lam)) and np.all(np.isfinite(mu)))
+    finite = code != ST_NONFINITE and bool(np.isfinite(x.sum() + lam.sum() + mu.sum()))
     if not finite:
         status = "nonfinite"
     if status not in ("solved", "realtime"):
