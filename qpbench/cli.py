@@ -91,7 +91,9 @@ def cmd_dump(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from exc
     for scenario in scenarios:
         start = time.perf_counter()
-        result = dump_scenario(scenario, args.out, solver, keep, progress=not args.no_progress)
+        result = dump_scenario(
+            scenario, args.out, solver, keep, progress=not args.no_progress, stop=args.stop
+        )
         m = result.loop.metrics
         print(
             f"{scenario.name}: {len(result.files)} instances in {result.folder} "
@@ -139,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cold", action="store_true", help="do not warm-start the loop solver")
     p.add_argument("--every", type=int, default=1, help="write every K-th step only")
     p.add_argument("--steps", help="also write the steps A-B (e.g. 195-215)")
+    p.add_argument(
+        "--stop", type=float, metavar="SECONDS", help="run only the first SECONDS of the scenario"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_dump)
 

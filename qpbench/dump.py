@@ -66,6 +66,7 @@ def dump_scenario(
     solver: LoopSolver | None = None,
     keep: StepFilter | None = None,
     progress: bool = False,
+    stop: float | None = None,
 ) -> DumpResult:
     """Run ``scenario`` in closed loop and write its instances, manifest and record.
 
@@ -81,6 +82,8 @@ def dump_scenario(
         Step filter (default: every step).
     progress
         Show a progress bar.
+    stop
+        Run only the first ``stop`` seconds [s] (recorded in the manifest).
 
     Notes
     -----
@@ -96,6 +99,7 @@ def dump_scenario(
         logger.info("removed %d instance files of a previous dump in %s", len(stale), folder)
     writer = InstanceWriter(folder)
     manifest = new_manifest(scenario.to_dict(), solver.label)
+    manifest["stop"] = stop
 
     def on_step(
         k: int,
@@ -112,7 +116,7 @@ def dump_scenario(
 
     loop: ClosedLoopResult | None = None
     try:
-        loop = simulate(scenario, solver, on_step=on_step, progress=progress)
+        loop = simulate(scenario, solver, on_step=on_step, progress=progress, stop=stop)
     finally:
         files = writer.close()
         manifest["files"] = files

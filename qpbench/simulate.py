@@ -80,6 +80,7 @@ def simulate(
     on_step: StepHook | None = None,
     progress: bool = False,
     theta0: np.ndarray | None = None,
+    stop: float | None = None,
 ) -> ClosedLoopResult:
     """Run the closed loop of a scenario.
 
@@ -97,6 +98,9 @@ def simulate(
         Show a progress bar.
     theta0
         Initial angles [rad] (default: the paper's θ(0)).
+    stop
+        Run only the first ``stop`` seconds of the scenario (the path keeps its
+        period, so a short run is the start of the full one).
 
     Returns
     -------
@@ -111,7 +115,7 @@ def simulate(
     trajectory = scenario.make_trajectory(robot.fk(theta))
     controller = make_controller(scenario, trajectory, robot)
     tau = scenario.tau
-    n = scenario.n_steps
+    n = scenario.n_steps if stop is None else min(scenario.n_steps, round(stop / tau))
     k_dist = scenario.disturbance_step
     delta = None if scenario.disturbance is None else np.asarray(scenario.disturbance.delta)
 
