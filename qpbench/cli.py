@@ -112,6 +112,12 @@ def cmd_solve(args: argparse.Namespace) -> int:
     return runner.main(args.rest)
 
 
+def cmd_loop(args: argparse.Namespace) -> int:
+    from . import loop_compare
+
+    return loop_compare.main(args.rest)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from . import bench
 
@@ -150,6 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, func, text in (
         ("solve", cmd_solve, "solve stored instances with many solvers (see solve -h)"),
         ("bench", cmd_bench, "time rnn against the other solvers (see bench -h)"),
+        ("loop", cmd_loop, "each solver in the closed loop (see loop -h)"),
     ):
         p = sub.add_parser(name, help=text, add_help=False)
         p.add_argument("rest", nargs=argparse.REMAINDER)

@@ -1,0 +1,275 @@
+"""``qpbench loop``: each solver in the closed loop, side by side (issue 4 item 4).
+
+Every (scenario, config) runs in its own process with a wall-clock limit, so a
+solver that hangs or crashes the interpreter is recorded as ``timeout`` or
+``crashed`` and the comparison goes on. Results go to
+
+- ``OUT/loop/<scenario>/<config>.csv``: the per-step record (as ``trajectory.csv``);
+- ``OUT/loop/summary.csv``: one row per (scenario, config) with the SPEC section 7
+  metrics, rewritten after every run, so an interrupted comparison keeps what it
+  finished; a rerun skips the pairs already there (``--force`` redoes them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from .errors import QPBenchError
+from .loop_metrics import LoopMetrics
+from .loop_solver import LoopSolver
+from .scenario import Scenario, load_scenario
+
+logger = logging.getLogger(__name__)
+
+SUMMARY = "summary.csv"
+LOOP_DIR = "loop"
+DEFAULT_SCENARIOS = ("fig1", "fig8")
+
+#: Per-step wall-time cap for the neural solvers in converged mode [s]; a step
+#: that hits it is a failed step (fallback), as it would be on a real controller.
+NEURAL_STEP_LIMIT = 0.05
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """A solver setup for the closed loop.
+
+    Attributes
+    ----------
+    name
+        Config name used in file names and tables.
+    solver
+        qpsolvers solver name (or ``reference``).
+    settings
+        Builds the solver settings for a scenario (e.g. the real-time window = τ).
+    """
+
+    name: str
+    solver: str
+    settings: Callable[[Scenario], dict[str, Any]] = field(default=lambda s: {})
+
+    def loop_solver(self, scenario: Scenario) -> LoopSolver:
+        """The loop solver for ``scenario``."""
+        return LoopSolver(self.solver, self.settings(scenario))
+
+
+def _realtime(gamma: float) -> Callable[[Scenario], dict[str, Any]]:
+    def settings(scenario: Scenario) -> dict[str, Any]:
+        return {"mode": "realtime", "window": scenario.tau, "gamma": gamma}
+
+    return settings
+
+
+def _converged(scenario: Scenario) -> dict[str, Any]:
+    return {"time_limit": NEURAL_STEP_LIMIT}
+
+
+#: The configs of the comparison, in table order.
+CONFIGS: dict[str, LoopConfig] = {
+    c.name: c
+    for c in (
+        LoopConfig("reference", "reference"),
+        LoopConfig("rnn-realtime", "rnn", _realtime(100.0)),
+        LoopConfig("rnn-converged", "rnn", _converged),
+        LoopConfig("dnn-realtime-g100", "dnn", _realtime(100.0)),
+        LoopConfig("dnn-realtime-g5e4", "dnn", _realtime(5e4)),
+        LoopConfig("dnn-converged", "dnn", _converged),
+        LoopConfig("osqp", "osqp"),
+        LoopConfig("clarabel", "clarabel"),
+        LoopConfig("proxqp", "proxqp"),
+        LoopConfig("piqp", "piqp"),
+        LoopConfig("daqp", "daqp"),
+        LoopConfig("quadprog", "quadprog"),
+    )
+}
+
+SUMMARY_COLUMNS = [
+    "scenario",
+    "scheme",
+    "config",
+    "solver",
+    "settings",
+    "status",
+    "complete",
+    *LoopMetrics.__dataclass_fields__,
+    "disturbance_time",
+    "wall_time",
+    "record",
+    "error",
+]
+
+
+def _run_one(scenario_path: str, config_name: str, record_path: str, stop: float | None) -> None:
+    """Child process: run one loop, write its record and a metrics JSON beside it."""
+    from .cli import register_solvers
+    from .simulate import simulate
+
+    register_solvers()
+    scenario = load_scenario(scenario_path)
+    config = CONFIGS[config_name]
+    result = simulate(scenario, config.loop_solver(scenario), stop=stop)
+    result.record.to_csv(record_path, index=False)
+    metrics = result.metrics.as_dict()
+    metrics["complete"] = result.complete
+    Path(record_path).with_suffix(".json").write_text(json.dumps(metrics))
+
+
+def run_config(
+    scenario: Scenario, config: LoopConfig, folder: Path, time_limit: float, stop: float | None
+) -> dict[str, Any]:
+    """Run one (scenario, config) in a child process; return its summary row."""
+    folder.mkdir(parents=True, exist_ok=True)
+    record = folder / f"{config.name}.csv"
+    metrics_file = record.with_suffix(".json")
+    for path in (record, metrics_file):
+        path.unlink(missing_ok=True)
+    row: dict[str, Any] = {
+        "scenario": scenario.name,
+        "scheme": scenario.scheme,
+        "config": config.name,
+        "solver": config.solver,
+        "settings": json.dumps(config.settings(scenario), sort_keys=True),
+        "disturbance_time": scenario.disturbance.time if scenario.disturbance else math.nan,
+        "record": f"{scenario.name}/{record.name}",
+        "error": "",
+    }
+    start = time.perf_counter()
+    context = multiprocessing.get_context("fork")
+    child = context.Process(
+        target=_run_one, args=(str(scenario.path), config.name, str(record), stop), daemon=True
+    )
+    child.start()
+    child.join(time_limit)
+    if child.is_alive():
+        child.kill()
+        child.join()
+        row.update(status="timeout", complete=False, error=f"no result within {time_limit:g} s")
+    elif child.exitcode != 0 or not metrics_file.exists():
+        code = child.exitcode
+        status = "crashed" if code is not None and code < 0 else "error"
+        row.update(status=status, complete=False, error=f"child exit code {code}")
+    else:
+        metrics = json.loads(metrics_file.read_text())
+        metrics_file.unlink()
+        row.update(metrics)
+        row["status"] = "ok"
+    row["wall_time"] = time.perf_counter() - start
+    if row["status"] != "ok":
+        row["record"] = row["record"] if record.exists() else ""
+    return row
+
+
+def read_summary(out: Path) -> pd.DataFrame:
+    """The loop summary under ``out`` (empty table if none)."""
+    path = out / LOOP_DIR / SUMMARY
+    if not path.exists():
+        return pd.DataFrame(columns=SUMMARY_COLUMNS)
+    try:
+        return pd.read_csv(path, keep_default_na=True)
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
+        raise QPBenchError(f"{path}: unreadable loop summary: {exc}") from exc
+
+
+def write_summary(out: Path, table: pd.DataFrame) -> None:
+    """Write the summary atomically."""
+    path = out / LOOP_DIR / SUMMARY
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(SUMMARY + ".tmp")
+    table.reindex(columns=SUMMARY_COLUMNS).to_csv(tmp, index=False)
+    os.replace(tmp, path)
+
+
+def compare(
+    scenarios: Sequence[Scenario],
+    configs: Sequence[LoopConfig],
+    out: Path,
+    time_limit: float = 600.0,
+    stop: float | None = None,
+    force: bool = False,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """Run every config on every scenario; return the summary table.
+
+    Parameters
+    ----------
+    scenarios, configs
+        What to run.
+    out
+        Results directory; files go to ``out/loop/``.
+    time_limit
+        Wall-clock limit per run [s].
+    stop
+        Run only the first ``stop`` seconds of each scenario.
+    force
+        Redo pairs already in the summary.
+    progress
+        Show a progress bar.
+    """
+    table = read_summary(out)
+    done = set(zip(table.scenario, table.config, strict=True)) if len(table) else set()
+    todo = [(s, c) for s in scenarios for c in configs if force or (s.name, c.name) not in done]
+    from tqdm import tqdm
+
+    bar = tqdm(todo, desc="closed loop", unit="run", disable=not progress)
+    for scenario, config in bar:
+        bar.set_postfix_str(f"{scenario.name} / {config.name}")
+        row = run_config(scenario, config, out / LOOP_DIR / scenario.name, time_limit, stop)
+        keep = ~((table.scenario == scenario.name) & (table.config == config.name))
+        table = pd.concat([table[keep], pd.DataFrame([row])], ignore_index=True)
+        write_summary(out, table)
+        logger.info("%s / %s: %s", scenario.name, config.name, row["status"])
+    return table
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``qpbench loop SCENARIO... [--configs ...] [--out DIR] [--stop S] [--time-limit S]``."""
+    parser = argparse.ArgumentParser(
+        prog="qpbench loop", description="Each solver in the closed loop, side by side."
+    )
+    parser.add_argument(
+        "scenarios", nargs="*", default=list(DEFAULT_SCENARIOS), help="scenario names or paths"
+    )
+    parser.add_argument(
+        "--configs",
+        nargs="+",
+        default=list(CONFIGS),
+        help=f"loop configs (default: all of {', '.join(CONFIGS)})",
+    )
+    parser.add_argument("--out", type=Path, default=Path("results"), help="results directory")
+    parser.add_argument("--stop", type=float, help="run only the first SECONDS of each scenario")
+    parser.add_argument(
+        "--time-limit", type=float, default=600.0, help="wall-clock limit per run, s"
+    )
+    parser.add_argument("--force", action="store_true", help="redo runs already in the summary")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    unknown = [c for c in args.configs if c not in CONFIGS]
+    if unknown:
+        raise QPBenchError(
+            f"unknown loop config(s) {', '.join(unknown)}; known: {', '.join(CONFIGS)}"
+        )
+    scenarios = [load_scenario(name) for name in args.scenarios]
+    table = compare(
+        scenarios,
+        [CONFIGS[c] for c in args.configs],
+        args.out,
+        args.time_limit,
+        args.stop,
+        args.force,
+        not args.no_progress,
+    )
+    shown = table[["scenario", "config", "status", "msre", "recovery_time", "failed_steps"]]
+    print(shown.to_string(index=False))
+    return 0 if (table.status == "ok").all() else 1
