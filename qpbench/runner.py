@@ -92,24 +92,16 @@ class RunSummary:
     def line(self, out: Path, seconds: float) -> str:
         """One-line human summary."""
         total = sum(self.new_rows.values())
-        detail = (
-            ", ".join(f"{k} {v}" for k, v in sorted(self.new_rows.items())) or "none"
-        )
+        detail = ", ".join(f"{k} {v}" for k, v in sorted(self.new_rows.items())) or "none"
         parts = [
             f"{total} new rows ({detail})",
             f"{self.present_rows} already present",
             f"{len(self.invalid)} invalid instance files skipped",
         ]
         if self.reference_failures:
-            parts.append(
-                f"{self.reference_failures} instances without accepted reference"
-            )
+            parts.append(f"{self.reference_failures} instances without accepted reference")
         status = "interrupted" if self.interrupted else "done"
-        return (
-            f"qpbench solve {status} in {seconds:.1f} s: "
-            + "; ".join(parts)
-            + f" -> {out}"
-        )
+        return f"qpbench solve {status} in {seconds:.1f} s: " + "; ".join(parts) + f" -> {out}"
 
 
 def _split_list(values: list[str]) -> list[str]:
@@ -121,9 +113,7 @@ def _split_list(values: list[str]) -> list[str]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``qpbench solve`` arguments to a parser (for the CLI's subcommand)."""
-    parser.add_argument(
-        "dirs", nargs="+", type=Path, metavar="DIR", help="dump directories"
-    )
+    parser.add_argument("dirs", nargs="+", type=Path, metavar="DIR", help="dump directories")
     parser.add_argument(
         "--solvers",
         nargs="+",
@@ -154,8 +144,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=DEFAULT_REPEATS,
         metavar="R",
         help=(
-            "timed calls after one warm-up; runtime is their median "
-            f"(default {DEFAULT_REPEATS})"
+            f"timed calls after one warm-up; runtime is their median (default {DEFAULT_REPEATS})"
         ),
     )
     parser.add_argument(
@@ -186,9 +175,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="K",
         help="only the first K steps of each scenario",
     )
-    parser.add_argument(
-        "-v", "--verbose", action="store_true", help="log progress details"
-    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -257,9 +244,7 @@ def _initvals_from_store(
     store: ResultsStore,
 ) -> dict[tuple[str, str, str, int], np.ndarray]:
     """Cold-start solutions already stored, keyed (scenario, solver, settings, step)."""
-    df = store.existing(
-        ["scenario", "step", "solver", "settings", "start", "found", "x"]
-    )
+    df = store.existing(["scenario", "step", "solver", "settings", "start", "found", "x"])
     df = df[(df["start"] == "cold") & df["found"].fillna(False).astype(bool)]
     return {
         (r.scenario, r.solver, r.settings, int(r.step)): np.asarray(r.x, dtype=float)
@@ -308,9 +293,7 @@ def _make_row(
         "runtime_max": max(outcome.runtimes) if outcome.runtimes else None,
         "warm_started": warm_started,
         "reference_solver": ref.solver if ref.accepted else None,
-        "z_box": outcome.z_box
-        if outcome.z_box is not None and outcome.z_box.size
-        else None,
+        "z_box": outcome.z_box if outcome.z_box is not None and outcome.z_box.size else None,
         "error": outcome.error,
         "dump_dir": str(inst.ref.dump_dir),
         "finished_at": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -329,7 +312,7 @@ def _reference(
     except (WorkerDiedError, TaskError) as exc:
         ref = reference_cache.judge(problem, None, note=f"reference failed: {exc}")
     if not ref.accepted:
-        logger.warning("%s: no accepted reference (%s)", inst.ref.name, ref.note)
+        logger.info("%s: no accepted reference (%s)", inst.ref.name, ref.note)
     reference_cache.store_cached(out, inst.ref.name, inst.sha256, ref)
     return ref
 
@@ -344,9 +327,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     starts = _split_list(args.start)
     for level in levels:
         if level not in LEVELS:
-            parser.error(
-                f"unknown settings level {level!r} (known: {', '.join(LEVELS)})"
-            )
+            parser.error(f"unknown settings level {level!r} (known: {', '.join(LEVELS)})")
     for start in starts:
         if start not in ("cold", "warm"):
             parser.error(f"unknown start {start!r} (known: cold, warm)")
@@ -374,9 +355,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             found = [r for r in found if r.step < args.max_steps]
         for r in found:
             if r.name in seen:
-                summary.invalid.append(
-                    (str(r.path), f"duplicate instance name {r.name}")
-                )
+                summary.invalid.append((str(r.path), f"duplicate instance name {r.name}"))
                 continue
             seen.add(r.name)
             refs.append(r)
@@ -410,9 +389,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         plan.append((_Instance(r, sha, n, n_eq, n_ineq), todo))
         n_tasks += len(todo)
 
-    resume_x = (
-        _initvals_from_store(store) if store.n_existing and "warm" in starts else {}
-    )
+    resume_x = _initvals_from_store(store) if store.n_existing and "warm" in starts else {}
     # cold-start solutions of this run, keyed (scenario, solver, settings, step)
     prev: dict[tuple[str, str, str, int], np.ndarray] = {}
     last_consolidation = time.monotonic()
@@ -435,7 +412,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 task = SolveTask(
                     path=str(inst.ref.path),
                     solver=solver.spec,
-                    options=solver.info.settings(LEVELS[level]),
+                    options=solver.info.settings(LEVELS[level], args.time_limit),
                     initvals=initvals,
                     repeats=args.repeats,
                     sparse=solver.info.sparse,
@@ -476,11 +453,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 last_consolidation = time.monotonic()
             # solutions of older steps are no longer needed
             for cache in (prev, resume_x):
-                stale = [
-                    k
-                    for k in cache
-                    if k[0] == inst.ref.scenario and k[3] < inst.ref.step
-                ]
+                stale = [k for k in cache if k[0] == inst.ref.scenario and k[3] < inst.ref.step]
                 for key in stale:
                     del cache[key]
     except KeyboardInterrupt:

@@ -35,7 +35,10 @@ solver's documentation; same choices as qpbenchmark's ``SolverSettings``):
 - rnn, dnn (qpbench's neural-dynamics solvers): ``eps_abs=ε, eps_rel=0``.
 
 proxqp and piqp also get ``compute_timings=True`` at every level, so that
-their own run time can be kept; it does not change their iterations.
+their own run time can be kept; it does not change their iterations. osqp,
+clarabel, rnn and dnn also get their own ``time_limit`` option set to the
+runner's ``--time-limit`` (as qpbenchmark does), so they stop by themselves;
+the others are stopped by killing the worker process.
 """
 
 from __future__ import annotations
@@ -44,6 +47,8 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+
+from qpsolvers import Solution
 
 logger = logging.getLogger(__name__)
 
@@ -102,11 +107,25 @@ def _no_tolerance(eps: float) -> dict[str, Any]:
     return {}
 
 
-def _info_attr(name: str, scale: float = 1.0) -> Callable[[dict], float | None]:
+def _number(value: object, scale: float = 1.0) -> float | None:
+    if value is None:
+        return None
+    try:
+        return float(value) * scale  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
+
+
+def _extras(solution: Solution) -> dict:
+    extras = getattr(solution, "extras", None)
+    return extras if isinstance(extras, dict) else {}
+
+
+def _info_attr(name: str, scale: float = 1.0) -> Callable[[Solution], float | None]:
     """Read ``extras["info"].<name>`` times ``scale``, or None."""
 
-    def read(extras: dict) -> float | None:
-        info = extras.get("info")
+    def read(solution: Solution) -> float | None:
+        info = _extras(solution).get("info")
         value = getattr(info, name, None)
         if value is None:
             return None
@@ -118,21 +137,26 @@ def _info_attr(name: str, scale: float = 1.0) -> Callable[[dict], float | None]:
     return read
 
 
-def _extras_key(name: str) -> Callable[[dict], float | None]:
-    def read(extras: dict) -> float | None:
-        value = extras.get(name)
-        if value is None:
-            return None
-        try:
-            return float(value)
-        except (TypeError, ValueError):
-            return None
+def _extras_key(name: str) -> Callable[[Solution], float | None]:
+    """Read ``extras[name]``, or None."""
+
+    def read(solution: Solution) -> float | None:
+        return _number(_extras(solution).get(name))
 
     return read
 
 
-def _quadprog_iterations(extras: dict) -> float | None:
-    value = extras.get("iterations")
+def _attribute(name: str) -> Callable[[Solution], float | None]:
+    """Read ``solution.<name>``, or None."""
+
+    def read(solution: Solution) -> float | None:
+        return _number(getattr(solution, name, None))
+
+    return read
+
+
+def _quadprog_iterations(solution: Solution) -> float | None:
+    value = _extras(solution).get("iterations")
     if value is None:
         return None
     try:
@@ -141,7 +165,7 @@ def _quadprog_iterations(extras: dict) -> float | None:
         return None
 
 
-def _none(extras: dict) -> float | None:
+def _none(solution: Solution) -> float | None:
     return None
 
 
@@ -161,9 +185,13 @@ class SolverInfo:
         Whether P, G, A are converted to CSC before the (timed) call, for
         solvers whose API takes sparse matrices only.
     solver_time
-        Reads the solver's own run time in seconds from ``Solution.extras``.
+        Reads the solver's own run time, in s, from the returned Solution.
     iterations
-        Reads the iteration count from ``Solution.extras``.
+        Reads the iteration count from the returned Solution.
+    time_limit_option
+        Name of the solver's own wall-time limit option, if it has one; the
+        runner sets it to ``--time-limit`` so such a solver stops by itself
+        rather than being killed.
     base_options
         Options given at every level, ``default`` included. They only switch
         on the solver's own timers (proxqp and piqp measure nothing otherwise).
@@ -173,13 +201,24 @@ class SolverInfo:
     options: Callable[[float], dict[str, Any]]
     warm_start: bool
     sparse: bool = False
-    solver_time: Callable[[dict], float | None] = field(default=_none)
-    iterations: Callable[[dict], float | None] = field(default=_none)
+    solver_time: Callable[[Solution], float | None] = field(default=_none)
+    iterations: Callable[[Solution], float | None] = field(default=_none)
     base_options: dict[str, Any] = field(default_factory=dict)
+    time_limit_option: str | None = None
 
-    def settings(self, level: SettingsLevel) -> dict[str, Any]:
-        """Keyword options for this solver at a settings level."""
+    def settings(self, level: SettingsLevel, time_limit: float | None = None) -> dict[str, Any]:
+        """Keyword options for this solver at a settings level.
+
+        Parameters
+        ----------
+        level
+            The settings level.
+        time_limit
+            Wall-time limit in s, passed to solvers that have such an option.
+        """
         options = dict(self.base_options)
+        if time_limit is not None and self.time_limit_option is not None:
+            options[self.time_limit_option] = time_limit
         if level.eps_abs is not None:
             options.update(self.options(level.eps_abs))
         return options
@@ -193,15 +232,17 @@ SOLVERS: dict[str, SolverInfo] = {
             "rnn",
             _eps_abs_rel,
             warm_start=True,
-            solver_time=_extras_key("solve_time"),
+            solver_time=_attribute("solve_time"),  # its own timer, without setup
             iterations=_extras_key("iterations"),
+            time_limit_option="time_limit",
         ),
         SolverInfo(
             "dnn",
             _eps_abs_rel,
             warm_start=True,
-            solver_time=_extras_key("solve_time"),
+            solver_time=_attribute("solve_time"),  # its own timer, without setup
             iterations=_extras_key("iterations"),
+            time_limit_option="time_limit",
         ),
         SolverInfo(
             "osqp",
@@ -210,6 +251,7 @@ SOLVERS: dict[str, SolverInfo] = {
             sparse=True,
             solver_time=_info_attr("run_time"),
             iterations=_info_attr("iter"),
+            time_limit_option="time_limit",
         ),
         SolverInfo(
             "clarabel",
@@ -217,6 +259,7 @@ SOLVERS: dict[str, SolverInfo] = {
             warm_start=False,
             sparse=True,
             solver_time=_extras_key("solve_time"),
+            time_limit_option="time_limit",
         ),
         SolverInfo(
             "proxqp",

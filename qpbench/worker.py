@@ -146,9 +146,7 @@ def _load_function(target: str) -> Callable[..., Any]:
     module_name, func_name = target.rsplit(":", 1)
     if module_name.endswith(".py"):
         path = Path(module_name)
-        spec = importlib.util.spec_from_file_location(
-            f"_qpbench_user_{path.stem}", path
-        )
+        spec = importlib.util.spec_from_file_location(f"_qpbench_user_{path.stem}", path)
         if spec is None or spec.loader is None:
             raise ImportError(f"cannot import {path}")
         module = importlib.util.module_from_spec(spec)
@@ -165,9 +163,7 @@ def register_qpbench_solvers() -> None:
     register = getattr(qpbench, "register_solvers", None)
     if register is None:
         with contextlib.suppress(ImportError):
-            register = getattr(
-                importlib.import_module("qpbench.solvers"), "register_solvers", None
-            )
+            register = getattr(importlib.import_module("qpbench.solvers"), "register_solvers", None)
     if register is not None:
         try:
             register()
@@ -204,9 +200,7 @@ def _as_array(v: object) -> np.ndarray | None:
         return None
 
 
-def _child_solve(
-    conn: Connection, task: SolveTask, state: dict[str, Any]
-) -> SolveOutcome:
+def _child_solve(conn: Connection, task: SolveTask, state: dict[str, Any]) -> SolveOutcome:
     import scipy.sparse as spa
 
     from qpbench import instances
@@ -237,11 +231,10 @@ def _child_solve(
         if i == 0:
             continue  # warm-up call, not timed
         outcome.runtimes.append(elapsed)
-        extras = getattr(solution, "extras", None) or {}
-        solver_time = info.solver_time(extras)
+        solver_time = info.solver_time(solution)
         if solver_time is not None:
             outcome.solver_times.append(solver_time)
-        outcome.iterations = info.iterations(extras)
+        outcome.iterations = info.iterations(solution)
     outcome.found = bool(solution.found)
     outcome.status = "solved" if outcome.found else "not_solved"
     if max(outcome.runtimes, default=0.0) > task.time_limit:
@@ -378,9 +371,7 @@ class Worker:
         assert self._conn is not None and self._proc is not None
         if not self._conn.poll(timeout):
             self._kill()
-            raise WorkerDiedError(
-                "timeout", f"no answer within {timeout:.3g} s while {what}"
-            )
+            raise WorkerDiedError("timeout", f"no answer within {timeout:.3g} s while {what}")
         try:
             return self._conn.recv()
         except (EOFError, OSError):
@@ -391,9 +382,7 @@ class Worker:
                 reason = f"killed by signal {signal.Signals(-code).name}"
             else:
                 reason = f"exit code {code}"
-            raise WorkerDiedError(
-                "crashed", f"worker died while {what} ({reason})"
-            ) from None
+            raise WorkerDiedError("crashed", f"worker died while {what} ({reason})") from None
 
     def _run(self, kind: str, payload: Any, time_limit: float, what: str) -> Any:
         self.ensure_started()
@@ -414,9 +403,7 @@ class Worker:
     def solve(self, task: SolveTask) -> SolveOutcome:
         """Run a task; failures come back as outcomes, never as exceptions."""
         try:
-            return self._run(
-                "solve", task, task.time_limit, f"solving with {task.solver}"
-            )
+            return self._run("solve", task, task.time_limit, f"solving with {task.solver}")
         except WorkerDiedError as exc:
             return SolveOutcome(status=exc.status, error=exc.message)
         except TaskError as exc:

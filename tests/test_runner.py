@@ -87,7 +87,7 @@ def boom(problem, initvals=None, verbose=False, **options):
     raise RuntimeError("boom")
 
 def slow(problem, initvals=None, verbose=False, **options):
-    time.sleep(0.15)
+    time.sleep(0.1)
     return solve_function["quadprog"](problem, verbose=verbose)
 """
 
@@ -105,9 +105,7 @@ def solve(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str
     return code, captured.out, captured.err
 
 
-def test_results_table_recomputes(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_results_table_recomputes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     dump = make_dump(tmp_path / "dump")
     out = tmp_path / "res"
     code, stdout, _ = solve(
@@ -153,14 +151,10 @@ def test_results_table_recomputes(
         assert ref is not None and ref.accepted and max(ref.residuals) <= 1e-9
         m = kkt.kkt_metrics(problem, row.x, row.y, row.z, x_ref=ref.x)
         for name, value in m.as_dict().items():
-            assert getattr(row, name) == pytest.approx(value, rel=1e-12, abs=1e-300), (
-                name
-            )
+            assert getattr(row, name) == pytest.approx(value, rel=1e-12, abs=1e-300), name
         assert row.success == (m.within(row.success_tol))
     high = df[df.settings == "high"]
-    assert (
-        (high[["primal_residual", "dual_residual", "duality_gap"]] <= 1e-9).all().all()
-    )
+    assert (high[["primal_residual", "dual_residual", "duality_gap"]] <= 1e-9).all().all()
 
     # Same command again: everything is there already.
     code, stdout, _ = solve(
@@ -182,25 +176,18 @@ def test_results_table_recomputes(
 
 
 def test_missing_solver_is_a_notice(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     dump = make_dump(tmp_path / "dump", steps=1)
-    code, _, stderr = solve(
-        [
-            dump,
-            "--solvers",
-            "rnn",
-            "quadprog",
-            "--settings",
-            "default",
-            "--out",
-            tmp_path / "res",
-        ],
+    installed = [s for s in qpsolvers.available_solvers if s != "daqp"]
+    monkeypatch.setattr(qpsolvers, "available_solvers", installed)
+    code, stdout, stderr = solve(
+        [dump, "--solvers", "daqp", "quadprog", "--settings", "default", "--out", tmp_path / "res"],
         capsys,
     )
-    assert code == 0
-    if "rnn" not in qpsolvers.available_solvers:
-        assert "skipping solver rnn: not installed" in stderr
+    assert code == 0 and "1 new rows" in stdout
+    assert stderr.count("\n") == 1
+    assert "skipping solver daqp: not installed" in stderr
     with pytest.raises(SystemExit) as exc:
         runner.main([str(dump), "--solvers", "nosuchsolver"])
     assert exc.value.code == 2
@@ -256,9 +243,7 @@ BAD_FILES = {
 }
 
 
-def test_invalid_instances_skipped(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_invalid_instances_skipped(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     dump = make_dump(tmp_path / "dump", steps=2)
     bad = tmp_path / "dump" / "bad"
     for i, (override, _) in enumerate(BAD_FILES.values()):

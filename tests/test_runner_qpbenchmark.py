@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from .test_runner import make_dump, write_instance
 
 pytest.importorskip("qpbenchmark")
