@@ -9,6 +9,7 @@ import pytest
 import qpsolvers
 import scipy.sparse as spa
 
+from qpbench.reference import solve_reference
 from qpbench.solvers import register_solvers, rnn_solve_problem
 
 from .solver_fixtures import (
@@ -200,4 +201,10 @@ def test_realtime_exact_flow_on_small_error() -> None:
     sample_problems() or [pytest.param("none", None, marks=pytest.mark.skip("no samples"))],
 )
 def test_samples(name: str, problem: qpsolvers.Problem) -> None:
-    assert_matches(rnn_solve_problem(problem), reference(problem), "converged")
+    ref = solve_reference(problem)
+    sol = rnn_solve_problem(problem)
+    if not ref.accepted:  # fig8-n5 right after the disturbance: (9e) is infeasible
+        assert not sol.found, f"{name}: infeasible per {ref.attempts}, rnn says found"
+        assert sol.x is None or np.all(np.isfinite(sol.x))
+        return
+    assert_matches(sol, ref.solution, "converged")
