@@ -1,0 +1,123 @@
+"""Single panels drawn from a closed-loop record (one row per step).
+
+A record has the columns of :class:`qpbench.simulate.ClosedLoopResult.record`:
+``t`` [s], ``theta_j`` [rad], ``u_j`` [rad/s], ``ddtheta_j`` [rad/s²],
+``r_d_x/y/z`` and ``f_x/y/z`` [m], ``error`` [m], ``fallback``.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pandas as pd
+from matplotlib.axes import Axes
+
+from ..loop_metrics import RECOVERY_THRESHOLD, joint_columns
+from ..robot import JointLimits, Robot
+from .style import DISTURBANCE_STYLE, color
+
+logger = logging.getLogger(__name__)
+
+#: Quantity name → (record prefix, limits attribute prefix, axis label).
+QUANTITIES = {
+    "angle": ("theta", "theta", r"joint angle $\theta$ [rad]"),
+    "velocity": ("u", "dtheta", r"joint velocity $\dot\theta$ [rad/s]"),
+    "acceleration": ("ddtheta", "ddtheta", r"joint acceleration $\ddot\theta$ [rad/s$^2$]"),
+}
+#: Smallest error drawn on a log axis [m] (an exact zero would vanish).
+ERROR_FLOOR = 1e-12
+
+
+def _disturbance_index(record: pd.DataFrame, disturbance_time: float | None) -> int | None:
+    if disturbance_time is None or not np.isfinite(disturbance_time):
+        return None
+    t = record["t"].to_numpy()
+    after = np.nonzero(t > disturbance_time + 1e-12)[0]
+    return int(after[0]) if after.size else None
+
+
+def top_view(ax: Axes, record: pd.DataFrame, disturbance_time: float | None = None) -> None:
+    """Desired (dashed) and actual (solid) end-effector path, seen from above [m]."""
+    ax.plot(record["r_d_x"], record["r_d_y"], "k--", lw=1.2, label="desired $r_d$")
+    ax.plot(record["f_x"], record["f_y"], color="tab:blue", lw=1.0, label=r"actual $f(\theta)$")
+    ax.plot(record["f_x"].iloc[0], record["f_y"].iloc[0], "go", ms=5, label="start")
+    k = _disturbance_index(record, disturbance_time)
+    if k is not None:
+        ax.plot(
+            record["f_x"].iloc[k], record["f_y"].iloc[k], "rx", ms=9, mew=2, label="disturbance"
+        )
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize="x-small", loc="best")
+    ax.set_title("top view")
+
+
+def arm_view(ax: Axes, record: pd.DataFrame, robot: Robot, n_poses: int = 6) -> None:
+    """3-D view: the arm at ``n_poses`` instants (light → dark) and the paths [m]."""
+    theta = record[joint_columns("theta", robot.dof)].to_numpy()
+    picks = np.linspace(0, len(record) - 1, n_poses).round().astype(int)
+    for i, k in enumerate(picks):
+        pts = robot.points(theta[k])
+        shade = 0.75 - 0.6 * i / max(n_poses - 1, 1)
+        ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-o", color=str(shade), ms=2.5, lw=1.5)
+    ax.plot(record["r_d_x"], record["r_d_y"], record["r_d_z"], "k--", lw=1.0)
+    ax.plot(record["f_x"], record["f_y"], record["f_z"], color="tab:blue", lw=1.0)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(f"tracking process ({n_poses} poses, light → dark)")
+    ax.view_init(elev=20, azim=-60)
+
+
+def tracking_error(
+    ax: Axes,
+    record: pd.DataFrame,
+    disturbance_time: float | None = None,
+    label: str | None = None,
+    col: str = "tab:blue",
+    mark_fallbacks: bool = True,
+) -> None:
+    """Tracking error ``‖f(θ) - r_d‖`` [m] on a log axis, fallback steps marked."""
+    t = record["t"].to_numpy()
+    e = np.maximum(record["error"].to_numpy(dtype=float), ERROR_FLOOR)
+    ax.semilogy(t, e, color=col, lw=1.0, label=label)
+    if mark_fallbacks and "fallback" in record:
+        fb = record["fallback"].fillna("").astype(str)
+        for kind, marker in (("relaxed", "tab:orange"), ("brake", "tab:red")):
+            sel = (fb == kind).to_numpy()
+            if sel.any():
+                ax.plot(t[sel], e[sel], "|", color=marker, ms=8, label=f"{kind} step")
+    ax.axhline(RECOVERY_THRESHOLD, color="0.5", lw=0.8, ls="--", label="1e-3 m")
+    if disturbance_time is not None and np.isfinite(disturbance_time):
+        ax.axvline(disturbance_time, label="disturbance", **DISTURBANCE_STYLE)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("tracking error [m]")
+    ax.grid(True, which="major", alpha=0.3)
+    ax.legend(fontsize="x-small", loc="best")
+
+
+def joints(
+    ax: Axes,
+    record: pd.DataFrame,
+    limits: JointLimits,
+    quantity: str,
+    disturbance_time: float | None = None,
+) -> None:
+    """The seven joints' ``quantity`` (solid) and its limits (dashed, same colour)."""
+    prefix, lim, ylabel = QUANTITIES[quantity]
+    t = record["t"].to_numpy()
+    values = record[joint_columns(prefix)].to_numpy()
+    lower = getattr(limits, f"{lim}_min")
+    upper = getattr(limits, f"{lim}_max")
+    for j in range(values.shape[1]):
+        ax.plot(t, values[:, j], color=color(j), lw=1.0, label=f"joint {j + 1}")
+        for bound in (lower[j], upper[j]):
+            ax.axhline(bound, color=color(j), lw=0.7, ls="--")
+    if disturbance_time is not None and np.isfinite(disturbance_time):
+        ax.axvline(disturbance_time, **DISTURBANCE_STYLE)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(f"{quantity} (dashed: limits)")
+    ax.legend(fontsize="xx-small", ncol=2, loc="center right")

@@ -1,0 +1,96 @@
+"""The paper's figures, composed from :mod:`.panels`.
+
+- :func:`arm_figure`: Figs. 1, 8 and 10, panels (a)-(f);
+- :func:`joint_figure`: Fig. 2 (angles and velocities);
+- :func:`error_figure`: Fig. 3 (tracking errors side by side);
+- :func:`dnn_figure`: Fig. 7 (top view and error per DNN setting);
+- :func:`scheme_figure`: Figs. 9-10 style (top view, error, angles, velocities).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+
+import pandas as pd
+from matplotlib.figure import Figure
+
+from ..robot import Robot
+from . import panels
+from .style import color, new_figure
+
+logger = logging.getLogger(__name__)
+
+
+def arm_figure(
+    record: pd.DataFrame, robot: Robot, title: str, disturbance_time: float | None = None
+) -> Figure:
+    """Fig. 1 layout: top view, 3-D arm, error, angles, velocities, accelerations."""
+    fig = new_figure(15, 8.5)
+    grid = fig.add_gridspec(2, 3)
+    panels.top_view(fig.add_subplot(grid[0, 0]), record, disturbance_time)
+    panels.arm_view(fig.add_subplot(grid[0, 1], projection="3d"), record, robot)
+    ax = fig.add_subplot(grid[0, 2])
+    panels.tracking_error(ax, record, disturbance_time)
+    ax.set_title("tracking error")
+    for i, quantity in enumerate(("angle", "velocity", "acceleration")):
+        panels.joints(fig.add_subplot(grid[1, i]), record, robot.limits, quantity, disturbance_time)
+    fig.suptitle(title)
+    return fig
+
+
+def joint_figure(record: pd.DataFrame, robot: Robot, title: str) -> Figure:
+    """Fig. 2 layout: joint angles and velocities with their limits."""
+    fig = new_figure(11, 4.2)
+    axes = fig.subplots(1, 2)
+    panels.joints(axes[0], record, robot.limits, "angle")
+    panels.joints(axes[1], record, robot.limits, "velocity")
+    fig.suptitle(title)
+    return fig
+
+
+def error_figure(records: Mapping[str, pd.DataFrame], title: str) -> Figure:
+    """Fig. 3 layout: one tracking-error panel per labelled record, shared y axis."""
+    n = max(len(records), 1)
+    fig = new_figure(4.6 * n, 3.8)
+    axes = fig.subplots(1, n, sharey=True, squeeze=False)[0]
+    for ax, (label, record) in zip(axes, records.items(), strict=False):
+        panels.tracking_error(ax, record)
+        ax.set_title(label, fontsize="small")
+    fig.suptitle(title)
+    return fig
+
+
+def dnn_figure(records: Mapping[str, pd.DataFrame], title: str) -> Figure:
+    """Fig. 7 layout: per labelled record, a top view and its tracking error."""
+    n = max(len(records), 1)
+    fig = new_figure(10, 4.0 * n)
+    axes = fig.subplots(n, 2, squeeze=False)
+    for row, (label, record) in zip(axes, records.items(), strict=False):
+        panels.top_view(row[0], record)
+        row[0].set_title(f"top view, {label}", fontsize="small")
+        panels.tracking_error(row[1], record)
+        row[1].set_title(f"tracking error, {label}", fontsize="small")
+    fig.suptitle(title)
+    return fig
+
+
+def scheme_figure(
+    records: Mapping[str, pd.DataFrame],
+    robot: Robot,
+    title: str,
+    disturbance_time: float | None = None,
+) -> Figure:
+    """Figs. 9-10 layout: per labelled record, top view, error, angles, velocities."""
+    n = max(len(records), 1)
+    fig = new_figure(18, 4.0 * n)
+    axes = fig.subplots(n, 4, squeeze=False)
+    for i, (row, (label, record)) in enumerate(zip(axes, records.items(), strict=False)):
+        panels.top_view(row[0], record, disturbance_time)
+        panels.tracking_error(row[1], record, disturbance_time, col=color(i))
+        panels.joints(row[2], record, robot.limits, "angle", disturbance_time)
+        panels.joints(row[3], record, robot.limits, "velocity", disturbance_time)
+        for ax, what in zip(row, ("top view", "tracking error", "angle", "velocity"), strict=True):
+            ax.set_title(f"{label}: {what}", fontsize="small")
+    fig.suptitle(title)
+    return fig

@@ -1,0 +1,151 @@
+"""Solver comparisons: runtime per step, performance profile, residual distributions.
+
+The instance figures take the table of :func:`qpbench.results.load_results` with
+one extra column ``effective_runtime`` [s]: the runtime of a successful row, the
+row's time limit otherwise (SPEC 6: a failure counts at the time limit).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from .style import color, new_figure
+
+logger = logging.getLogger(__name__)
+
+#: Smallest value drawn on a log axis (exact zeros would vanish).
+LOG_FLOOR = 1e-18
+#: Residual columns and their axis labels.
+RESIDUALS = {
+    "primal_residual": "primal residual",
+    "dual_residual": "dual residual",
+    "duality_gap": "duality gap",
+}
+
+
+def loop_runtime_figure(records: Mapping[str, pd.DataFrame], title: str) -> Figure:
+    """Solver time per step [s] along the closed-loop trajectory, one line per config."""
+    fig = new_figure(11, 4.5)
+    ax = fig.add_subplot()
+    for i, (label, record) in enumerate(records.items()):
+        t = record["t"].to_numpy()
+        times = np.maximum(record["solve_time"].to_numpy(dtype=float), LOG_FLOOR)
+        med = np.nanmedian(times) * 1e3
+        ax.semilogy(t, times, color=color(i), lw=0.6, alpha=0.8, label=f"{label} ({med:.3g} ms)")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("solver time per step [s]")
+    ax.grid(True, which="major", alpha=0.3)
+    ax.legend(fontsize="x-small", ncol=2, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_title(title + " (legend: median per step)")
+    return fig
+
+
+def instance_runtime_figure(df: pd.DataFrame, settings: str, title: str) -> Figure:
+    """Runtime [s] of each instance by step, per solver, cold (solid) and warm (dashed).
+
+    One panel per scenario; failures are drawn at their time limit with an ``x``.
+    """
+    data = df[df["settings"] == settings]
+    scenarios = sorted(data["scenario"].unique())
+    solvers = sorted(df["solver"].unique())
+    n = max(len(scenarios), 1)
+    fig = new_figure(6.0 * n + 2.0, 4.3)
+    axes = fig.subplots(1, n, sharey=True, squeeze=False)[0]
+    for ax, scenario in zip(axes, scenarios, strict=False):
+        for i, solver in enumerate(solvers):
+            for start, style in (("cold", "-"), ("warm", "--")):
+                rows = data[
+                    (data["scenario"] == scenario)
+                    & (data["solver"] == solver)
+                    & (data["start"] == start)
+                ].sort_values("step")
+                if rows.empty:
+                    continue
+                label = f"{solver} {start}" if ax is axes[0] else None
+                y = np.maximum(rows["effective_runtime"].to_numpy(dtype=float), LOG_FLOOR)
+                ax.semilogy(
+                    rows["step"], y, style, color=color(i), lw=1.0, marker=".", ms=3, label=label
+                )
+                fail = ~rows["success"].to_numpy(dtype=bool)
+                if fail.any():
+                    ax.plot(
+                        rows["step"].to_numpy()[fail], y[fail], "x", color=color(i), ms=8, mew=2
+                    )
+        ax.set_title(scenario, fontsize="small")
+        ax.set_xlabel("step k")
+        ax.grid(True, which="major", alpha=0.3)
+    axes[0].set_ylabel("runtime [s] (x: failure, at time limit)")
+    fig.legend(fontsize="x-small", loc="outside right upper")
+    fig.suptitle(title)
+    return fig
+
+
+def profile_figure(df: pd.DataFrame, levels: Sequence[str], title: str) -> Figure:
+    """Share of instances solved within time ``t`` (log x), one panel per settings level.
+
+    A row counts as solved at its runtime if ``success`` is true, never otherwise.
+    """
+    n = max(len(levels), 1)
+    fig = new_figure(4.6 * n + 2.0, 4.2)
+    axes = fig.subplots(1, n, sharey=True, squeeze=False)[0]
+    solvers = sorted(df["solver"].unique())
+    finite = df.loc[df["success"], "runtime"].dropna()
+    lo = max(float(finite.min()) / 2 if len(finite) else 1e-5, 1e-7)
+    hi = float(df["time_limit"].max()) if df["time_limit"].notna().any() else 10.0
+    grid = np.logspace(np.log10(lo), np.log10(hi), 300)
+    for ax, level in zip(axes, levels, strict=False):
+        data = df[df["settings"] == level]
+        for i, solver in enumerate(solvers):
+            for start, style in (("cold", "-"), ("warm", "--")):
+                rows = data[(data["solver"] == solver) & (data["start"] == start)]
+                if rows.empty:
+                    continue
+                solved = np.sort(rows.loc[rows["success"], "runtime"].to_numpy(dtype=float))
+                share = np.searchsorted(solved, grid, side="right") / len(rows)
+                label = f"{solver} {start}" if ax is axes[0] else None
+                ax.semilogx(grid, share, style, color=color(i), lw=1.2, label=label)
+        ax.set_title(f"settings: {level}", fontsize="small")
+        ax.set_xlabel("time t [s]")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(True, which="major", alpha=0.3)
+    axes[0].set_ylabel("share of instances solved within t")
+    fig.legend(fontsize="x-small", loc="outside right upper")
+    fig.suptitle(title)
+    return fig
+
+
+def residual_figure(df: pd.DataFrame, settings: str, title: str) -> Figure:
+    """Box plots (log y) of the primal, dual residual and duality gap per solver.
+
+    Cold and warm rows are pooled. Rows whose value is not finite (no solution
+    returned) are counted in the tick label, not drawn.
+    """
+    data = df[df["settings"] == settings]
+    solvers = sorted(data["solver"].unique())
+    fig = new_figure(15, 4.3)
+    axes = fig.subplots(1, len(RESIDUALS), sharey=True)
+    tol = data["success_tol"].dropna()
+    for ax, (col, label) in zip(axes, RESIDUALS.items(), strict=True):
+        values, ticks = [], []
+        for solver in solvers:
+            v = data.loc[data["solver"] == solver, col].to_numpy(dtype=float)
+            ok = np.isfinite(v)
+            values.append(np.maximum(v[ok], LOG_FLOOR) if ok.any() else np.array([np.nan]))
+            missing = int((~ok).sum())
+            ticks.append(solver + (f"\n({missing} none)" if missing else ""))
+        ax.boxplot(values, tick_labels=ticks, whis=(0, 100), widths=0.6)
+        ax.set_yscale("log")
+        if len(tol):
+            ax.axhline(float(tol.iloc[0]), color="tab:red", ls="--", lw=0.9, label="ε")
+            ax.legend(fontsize="x-small")
+        ax.set_title(label, fontsize="small")
+        ax.tick_params(axis="x", labelrotation=45, labelsize="x-small")
+        ax.grid(True, axis="y", which="major", alpha=0.3)
+    axes[0].set_ylabel("value (whiskers: min-max)")
+    fig.suptitle(title)
+    return fig
