@@ -20,6 +20,7 @@ from qpsolvers import Problem
 from .rhc import RHCBuilder
 from .robot import PANDA, Robot
 from .scenario import Scenario
+from .schemes import SCHEME_CONTROLLERS
 from .trajectory import Trajectory
 
 logger = logging.getLogger(__name__)
@@ -98,7 +99,7 @@ class RHCController:
 ControllerFactory = Callable[[Scenario, Trajectory, Robot], Controller]
 
 #: Scheme name -> controller factory.
-CONTROLLERS: dict[str, ControllerFactory] = {"rhc": RHCController}
+CONTROLLERS: dict[str, ControllerFactory] = {"rhc": RHCController, **SCHEME_CONTROLLERS}
 
 
 def make_controller(scenario: Scenario, trajectory: Trajectory, robot: Robot = PANDA) -> Controller:

@@ -21,6 +21,7 @@ import numpy as np
 from .errors import ScenarioError
 from .rhc import RHCSettings
 from .robot import JointLimits
+from .schemes.params import MAN_PARAMETERS, MVN_PARAMETERS
 from .trajectory import TRAJECTORY_KINDS, Trajectory, make_trajectory
 
 logger = logging.getLogger(__name__)
@@ -169,8 +170,8 @@ _TOP_FIELDS: dict[str, tuple[type, Check]] = {
 #: Per-scheme parameter tables: scheme -> field -> (default, check).
 SCHEME_PARAMETERS: dict[str, dict[str, tuple[float, Check]]] = {
     "rhc": {},
-    "man": {},
-    "mvn": {},
+    "man": MAN_PARAMETERS,
+    "mvn": MVN_PARAMETERS,
 }
 
 
