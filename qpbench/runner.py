@@ -300,6 +300,25 @@ def _make_row(
     }
 
 
+def _open(r: instances.InstanceRef, manifests: dict[Path, dict[str, str]]) -> tuple[_Instance, Any]:
+    """Read and validate an instance file (also against its manifest's sha256).
+
+    Raises
+    ------
+    InstanceError
+        If the file is invalid.
+    """
+    problem = instances.read(r.path).problem
+    if r.path.parent not in manifests:
+        manifests[r.path.parent] = instances.manifest_hashes(r.path.parent)
+    expected = manifests[r.path.parent].get(r.path.name)
+    sha = instances.sha256_of(r.path)
+    if expected is not None and expected != sha:
+        raise InstanceError(r.path, "sha256 differs from manifest.json")
+    n, n_eq, n_ineq = instances.sizes(problem)
+    return _Instance(r, sha, n, n_eq, n_ineq), problem
+
+
 def _reference(
     worker: Worker, inst: _Instance, problem: Any, out: Path, time_limit: float
 ) -> reference_cache.CachedReference:
@@ -367,27 +386,15 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     out: Path = args.out
     store = ResultsStore(out)
-    plan: list[tuple[_Instance, list[tuple[SolverChoice, str, str]]]] = []
-    n_tasks = 0
+    plan: list[tuple[instances.InstanceRef, list[tuple[SolverChoice, str, str]]]] = []
     for r in refs:
         wanted = _wanted_keys(solvers, levels, starts)
         todo = [w for w in wanted if not store.has((r.name, w[0].name, w[1], w[2]))]
         summary.present_rows += len(wanted) - len(todo)
-        if not todo:
-            continue
-        try:
-            loaded = instances.read(r.path)
-            expected = instances.manifest_hashes(r.path.parent).get(r.path.name)
-            sha = instances.sha256_of(r.path)
-            if expected is not None and expected != sha:
-                raise InstanceError(r.path, "sha256 differs from manifest.json")
-        except InstanceError as exc:
-            summary.invalid.append((r.name, exc.reason))
-            print(f"qpbench solve: skipped {r.name}: {exc.reason}", file=sys.stderr)
-            continue
-        n, n_eq, n_ineq = instances.sizes(loaded.problem)
-        plan.append((_Instance(r, sha, n, n_eq, n_ineq), todo))
-        n_tasks += len(todo)
+        if todo:
+            plan.append((r, todo))
+    n_tasks = sum(len(todo) for _, todo in plan)
+    manifests: dict[Path, dict[str, str]] = {}
 
     resume_x = _initvals_from_store(store) if store.n_existing and "warm" in starts else {}
     # cold-start solutions of this run, keyed (scenario, solver, settings, step)
@@ -396,8 +403,14 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     worker = Worker()
     bar = tqdm(total=n_tasks, desc="qpbench solve", unit="solve", disable=None)
     try:
-        for inst, todo in plan:
-            problem = instances.read(inst.ref.path).problem
+        for r, todo in plan:
+            try:
+                inst, problem = _open(r, manifests)
+            except InstanceError as exc:
+                summary.invalid.append((r.name, exc.reason))
+                tqdm.write(f"qpbench solve: skipped {r.name}: {exc.reason}", file=sys.stderr)
+                bar.update(len(todo))
+                continue
             ref = _reference(worker, inst, problem, out, args.reference_time_limit)
             if not ref.accepted:
                 summary.reference_failures += 1

@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import qpsolvers
 
 logger = logging.getLogger(__name__)
 
@@ -200,27 +201,47 @@ def _as_array(v: object) -> np.ndarray | None:
         return None
 
 
-def _child_solve(conn: Connection, task: SolveTask, state: dict[str, Any]) -> SolveOutcome:
+def _problem(state: dict[str, Any], path: str, sparse: bool) -> Any:
+    """The instance at ``path`` (dense, or with CSC matrices), cached per path."""
     import scipy.sparse as spa
 
     from qpbench import instances
+
+    if state.get("path") != path:
+        state.clear()
+        state["path"] = path
+        state["dense"] = instances.read(Path(path)).problem
+        state["dense"].check_constraints()
+    if not sparse:
+        return state["dense"]
+    if "sparse" not in state:
+        dense = state["dense"]
+        state["sparse"] = qpsolvers.Problem(
+            spa.csc_matrix(dense.P),
+            dense.q,
+            None if dense.G is None else spa.csc_matrix(dense.G),
+            dense.h,
+            None if dense.A is None else spa.csc_matrix(dense.A),
+            dense.b,
+            dense.lb,
+            dense.ub,
+        )
+    return state["sparse"]
+
+
+def _child_solve(
+    conn: Connection,
+    task: SolveTask,
+    state: dict[str, Any],
+    functions: dict[str, Callable[..., Any]],
+) -> SolveOutcome:
     from qpbench.solver_settings import SOLVERS, custom_solver_info
 
     name, target = split_spec(task.solver)
     info = SOLVERS.get(name) if target is None else None
     info = info or custom_solver_info(name)
-    if state.get("path") != task.path or state.get("sparse") != task.sparse:
-        problem = instances.read(Path(task.path)).problem
-        if task.sparse:
-            problem.P = spa.csc_matrix(problem.P)
-            if problem.G is not None:
-                problem.G = spa.csc_matrix(problem.G)
-            if problem.A is not None:
-                problem.A = spa.csc_matrix(problem.A)
-        problem.check_constraints()
-        state.update(path=task.path, sparse=task.sparse, problem=problem)
-    problem = state["problem"]
-    solve = _resolve(task.solver, state.setdefault("functions", {}))
+    problem = _problem(state, task.path, task.sparse)
+    solve = _resolve(task.solver, functions)
     outcome = SolveOutcome(status="error")
     for i in range(1 + task.repeats):
         conn.send(("tick", i))
@@ -246,11 +267,10 @@ def _child_solve(conn: Connection, task: SolveTask, state: dict[str, Any]) -> So
     return outcome
 
 
-def _child_reference(conn: Connection, path: str) -> dict[str, Any]:
-    from qpbench import instances
+def _child_reference(conn: Connection, path: str, state: dict[str, Any]) -> dict[str, Any]:
     from qpbench.reference import solve_reference
 
-    problem = instances.read(Path(path)).problem
+    problem = _problem(state, path, sparse=False)
     conn.send(("tick", 0))
     ref = solve_reference(problem)
     sol = ref.solution
@@ -273,7 +293,8 @@ def _child_main(conn: Connection) -> None:
     import qpsolvers
 
     conn.send(("ready", list(qpsolvers.available_solvers)))
-    state: dict[str, Any] = {}
+    state: dict[str, Any] = {}  # the current instance
+    functions: dict[str, Callable[..., Any]] = {}  # resolved solve functions
     while True:
         try:
             kind, payload = conn.recv()
@@ -283,9 +304,9 @@ def _child_main(conn: Connection) -> None:
             return
         try:
             if kind == "solve":
-                result: Any = _child_solve(conn, payload, state)
+                result: Any = _child_solve(conn, payload, state, functions)
             elif kind == "reference":
-                result = _child_reference(conn, payload)
+                result = _child_reference(conn, payload, state)
             else:
                 raise ValueError(f"unknown task kind {kind!r}")
         except Exception as exc:
