@@ -159,9 +159,7 @@ def _fallback_read(path: Path) -> LoadedInstance:
                 elif value is not None:
                     meta[key] = value
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
-        raise InstanceError(
-            path, f"unreadable npz ({type(exc).__name__}: {exc})"
-        ) from exc
+        raise InstanceError(path, f"unreadable npz ({type(exc).__name__}: {exc})") from exc
     missing = [k for k in QP_KEYS if k not in arrays]
     if missing:
         raise InstanceError(path, f"missing keys {', '.join(missing)}")

@@ -92,9 +92,7 @@ def load_cached(out_dir: Path, instance: str, sha256: str) -> CachedReference | 
         return None
 
 
-def store_cached(
-    out_dir: Path, instance: str, sha256: str, ref: CachedReference
-) -> None:
+def store_cached(out_dir: Path, instance: str, sha256: str, ref: CachedReference) -> None:
     """Write a reference to the cache atomically."""
     path = _cache_path(out_dir, instance)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -137,6 +135,4 @@ def judge(
     accepted = max(residuals) <= REFERENCE_TOL
     if not accepted:
         note = note or f"best residual {max(residuals):.1e} > {REFERENCE_TOL:g}"
-    return CachedReference(
-        raw["x"], raw["y"], raw["z"], raw["solver"], residuals, accepted, note
-    )
+    return CachedReference(raw["x"], raw["y"], raw["z"], raw["solver"], residuals, accepted, note)

@@ -193,9 +193,7 @@ def check_schema(df: pd.DataFrame) -> None:
         raise ValueError(f"unknown status values {sorted(bad)}")
     dup = df.duplicated(list(KEY))
     if dup.any():
-        raise ValueError(
-            f"{int(dup.sum())} duplicated (instance, solver, settings, start) rows"
-        )
+        raise ValueError(f"{int(dup.sum())} duplicated (instance, solver, settings, start) rows")
     for col in (
         "primal_residual",
         "dual_residual",

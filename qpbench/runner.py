@@ -66,7 +66,7 @@ EXIT_INTERRUPTED = 130
 
 DEFAULT_REPEATS = 3
 DEFAULT_TIME_LIMIT = 10.0
-CONSOLIDATE_EVERY = 30.0  # s
+CONSOLIDATE_EVERY = 30.0  # s, at least, and at least 20x the last consolidation
 
 
 @dataclass(frozen=True)
@@ -400,6 +400,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     # cold-start solutions of this run, keyed (scenario, solver, settings, step)
     prev: dict[tuple[str, str, str, int], np.ndarray] = {}
     last_consolidation = time.monotonic()
+    consolidate_every = CONSOLIDATE_EVERY
     worker = Worker()
     bar = tqdm(total=n_tasks, desc="qpbench solve", unit="solve", disable=None)
     try:
@@ -461,9 +462,11 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                         outcome.error,
                     )
                 bar.update(1)
-            if time.monotonic() - last_consolidation > CONSOLIDATE_EVERY:
+            if time.monotonic() - last_consolidation > consolidate_every:
+                t0 = time.monotonic()
                 store.consolidate()
                 last_consolidation = time.monotonic()
+                consolidate_every = max(CONSOLIDATE_EVERY, 20 * (last_consolidation - t0))
             # solutions of older steps are no longer needed
             for cache in (prev, resume_x):
                 stale = [k for k in cache if k[0] == inst.ref.scenario and k[3] < inst.ref.step]

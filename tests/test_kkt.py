@@ -139,14 +139,10 @@ def test_box_constraints_follow_qpsolvers() -> None:
     "solver",
     sorted({"quadprog", "osqp", "clarabel"} & set(qpsolvers.available_solvers)),
 )
-def test_matches_qpsolvers_solution_methods(
-    problem: qpsolvers.Problem, solver: str
-) -> None:
+def test_matches_qpsolvers_solution_methods(problem: qpsolvers.Problem, solver: str) -> None:
     sol = qpsolvers.solve_problem(problem, solver=solver)
     assert sol.found
-    assert kkt.primal_residual(problem, sol.x) == pytest.approx(
-        sol.primal_residual(), abs=1e-15
-    )
+    assert kkt.primal_residual(problem, sol.x) == pytest.approx(sol.primal_residual(), abs=1e-15)
     assert kkt.dual_residual(problem, sol.x, sol.y, sol.z) == pytest.approx(
         sol.dual_residual(), abs=1e-15
     )
