@@ -75,7 +75,10 @@ SUMMARY = "summary.csv"
 
 
 class ReportError(QPBenchError):
-    """A RESULTS directory or one of its files cannot be used."""
+    """A RESULTS directory or one of its files cannot be used (one-line message)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(" ".join(message.split()))
 
 
 # --- inputs -------------------------------------------------------------------------
@@ -283,7 +286,9 @@ def _failures(rows: pd.DataFrame) -> str:
     bad = rows[~rows["success"]]
     if bad.empty:
         return "0"
-    counts = bad["status"].fillna("?").value_counts()
+    # A "solved" row that is not a success returned a solution above ε.
+    status = bad["status"].fillna("?").replace({"solved": "inaccurate"})
+    counts = status.value_counts()
     return f"{len(bad)} (" + ", ".join(f"{s} {n}" for s, n in counts.items()) + ")"
 
 
@@ -359,11 +364,12 @@ def format_stats(stats: pd.DataFrame) -> pd.DataFrame:
             group = stats.xs(start, level="start")[col].dropna()
             best = group.max() if higher else group.min()
             text = _fmt(value, fmt)
-            cells.append(f"**{text}**" if len(group) > 1 and value == best else text)
+            tie = len(group) > 1 and not group.empty and text == _fmt(best, fmt)
+            cells.append(f"**{text}**" if tie else text)
         shown[header] = cells
     shown["failures (status)"] = stats["failures"]
     shown["warm-started [%]"] = [_fmt(v, lambda x: f"{100 * x:.0f}") for v in stats["warm_started"]]
-    return shown
+    return shown.reset_index()
 
 
 def winners(df: pd.DataFrame, levels: Sequence[str], shift: float = SHIFT) -> pd.DataFrame:
@@ -385,10 +391,12 @@ def winners(df: pd.DataFrame, levels: Sequence[str], shift: float = SHIFT) -> pd
                     row[header] = "—"
                     continue
                 best = values.max() if higher else values.min()
-                names = "/".join(values.index[values == best])
-                row[header] = f"{names} ({fmt(best)})"
+                text = fmt(best)
+                tied = [name for name, v in values.items() if fmt(v) == text]
+                names = "all" if len(tied) == len(values) > 1 else "/".join(tied)
+                row[header] = f"{names} ({text})"
             rows.append(row)
-    return pd.DataFrame(rows).set_index(["settings", "start"]) if rows else pd.DataFrame()
+    return pd.DataFrame(rows)
 
 
 # --- Markdown -----------------------------------------------------------------------
@@ -397,7 +405,7 @@ def winners(df: pd.DataFrame, levels: Sequence[str], shift: float = SHIFT) -> pd
 def markdown_table(df: pd.DataFrame, title: str, index: bool = True) -> str:
     """A one-line bold title, then the table (``df.to_markdown``, or a plain pipe table)."""
     try:
-        body = df.to_markdown(index=index)
+        body = df.to_markdown(index=index, disable_numparse=True)
     except ImportError:  # tabulate missing
         frame = df.reset_index() if index else df
         head = "| " + " | ".join(map(str, frame.columns)) + " |"
@@ -519,13 +527,20 @@ def section_levels(df: pd.DataFrame, shift: float) -> str:
         f"Shifted geometric mean: exp(mean(log(t + s))) − s with shift s = {1e3 * shift:g} ms. "
         "Residual and `x_error` medians are over the rows that returned a value. "
         "Bold: best value of the column among the solvers with the same start.\n",
-        markdown_table(winners(df, levels, shift), "Winner per metric (value in brackets)"),
+        markdown_table(
+            winners(df, levels, shift), "Winner per metric (value in brackets)", index=False
+        ),
     ]
     for level in levels:
         stats = solver_stats(df[df["settings"] == level], shift)
         eps = tol.get(level)
         head = f"### Settings `{level}`" + (f" (ε = {eps:g})" if eps else "") + "\n"
-        parts += [head, markdown_table(format_stats(stats), f"Solvers at `{level}`, cold and warm")]
+        parts += [
+            head,
+            markdown_table(
+                format_stats(stats), f"Solvers at `{level}`, cold and warm", index=False
+            ),
+        ]
     return "\n".join(parts)
 
 
@@ -567,9 +582,9 @@ def loop_table(rows: pd.DataFrame) -> pd.DataFrame:
         msre = _num(r.get("msre"), ".3e")
         time_med = _num(1e3 * float(r.get("time_median", math.nan)), ".3g")
         ok_row = r["status"] == "ok"
-        if ok_row and float(r.get("msre", math.nan)) == best_msre:
+        if ok_row and len(ok) > 1 and msre == _num(best_msre, ".3e"):
             msre = f"**{msre}**"
-        if ok_row and float(r.get("time_median", math.nan)) == best_time:
+        if ok_row and len(ok) > 1 and time_med == _num(1e3 * best_time, ".3g"):
             time_med = f"**{time_med}**"
         status = str(r["status"]) + ("" if bool(r.get("complete", True)) else " (incomplete)")
         out.append(

@@ -68,6 +68,7 @@ def arm_view(ax: Axes, record: pd.DataFrame, robot: Robot, n_poses: int = 6) -> 
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
     ax.set_title(f"tracking process ({n_poses} poses, light → dark)")
+    ax.set_aspect("equal")
     ax.view_init(elev=20, azim=-60)
 
 
@@ -83,6 +84,9 @@ def tracking_error(
     t = record["t"].to_numpy()
     e = np.maximum(record["error"].to_numpy(dtype=float), ERROR_FLOOR)
     ax.semilogy(t, e, color=col, lw=1.0, label=label)
+    positive = e[e > ERROR_FLOOR]
+    if positive.size:  # an exact zero at t = 0 would stretch the axis over decades
+        ax.set_ylim(bottom=max(ERROR_FLOOR, float(np.percentile(positive, 1)) / 3))
     if mark_fallbacks and "fallback" in record:
         fb = record["fallback"].fillna("").astype(str)
         for kind, marker in (("relaxed", "tab:orange"), ("brake", "tab:red")):
@@ -104,8 +108,12 @@ def joints(
     limits: JointLimits,
     quantity: str,
     disturbance_time: float | None = None,
+    legend: bool = True,
 ) -> None:
-    """The seven joints' ``quantity`` (solid) and its limits (dashed, same colour)."""
+    """The seven joints' ``quantity`` (solid) and its limits (dashed, same colour).
+
+    Joints that share a limit value overprint their dashed lines.
+    """
     prefix, lim, ylabel = QUANTITIES[quantity]
     t = record["t"].to_numpy()
     values = record[joint_columns(prefix)].to_numpy()
@@ -120,4 +128,5 @@ def joints(
     ax.set_xlabel("t [s]")
     ax.set_ylabel(ylabel)
     ax.set_title(f"{quantity} (dashed: limits)")
-    ax.legend(fontsize="xx-small", ncol=2, loc="center right")
+    if legend:
+        ax.legend(fontsize="xx-small", ncol=2, loc="center right")

@@ -13,6 +13,7 @@ import logging
 from collections.abc import Mapping
 
 import pandas as pd
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from ..robot import Robot
@@ -39,12 +40,19 @@ def arm_figure(
     return fig
 
 
+def _joint_legend(fig: Figure, ax: Axes) -> None:
+    """One legend of the joint colours below the figure."""
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize="small")
+
+
 def joint_figure(record: pd.DataFrame, robot: Robot, title: str) -> Figure:
     """Fig. 2 layout: joint angles and velocities with their limits."""
     fig = new_figure(11, 4.2)
     axes = fig.subplots(1, 2)
-    panels.joints(axes[0], record, robot.limits, "angle")
-    panels.joints(axes[1], record, robot.limits, "velocity")
+    panels.joints(axes[0], record, robot.limits, "angle", legend=False)
+    panels.joints(axes[1], record, robot.limits, "velocity", legend=False)
+    _joint_legend(fig, axes[1])
     fig.suptitle(title)
     return fig
 
@@ -88,9 +96,10 @@ def scheme_figure(
     for i, (row, (label, record)) in enumerate(zip(axes, records.items(), strict=False)):
         panels.top_view(row[0], record, disturbance_time)
         panels.tracking_error(row[1], record, disturbance_time, col=color(i))
-        panels.joints(row[2], record, robot.limits, "angle", disturbance_time)
-        panels.joints(row[3], record, robot.limits, "velocity", disturbance_time)
+        panels.joints(row[2], record, robot.limits, "angle", disturbance_time, legend=False)
+        panels.joints(row[3], record, robot.limits, "velocity", disturbance_time, legend=False)
         for ax, what in zip(row, ("top view", "tracking error", "angle", "velocity"), strict=True):
             ax.set_title(f"{label}: {what}", fontsize="small")
+    _joint_legend(fig, axes[-1][3])
     fig.suptitle(title)
     return fig

@@ -1,0 +1,262 @@
+"""``qpbench report`` on a small fixed results table and hand-made loop records."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from qpbench.errors import QPBenchError
+from qpbench.loop_metrics import joint_columns, loop_metrics
+from qpbench.report import (
+    ReportError,
+    add_effective_runtime,
+    main,
+    shifted_geometric_mean,
+    solver_stats,
+)
+from qpbench.results import RESULTS_FILE, SCHEMA
+from qpbench.robot import PANDA, THETA0
+
+TIME_LIMIT = 2.0
+#: solver → (status, runtime [s], residual) of every row.
+SOLVERS = {
+    "fast": ("solved", 1e-4, 1e-12),
+    "slow": ("solved", 1e-2, 1e-10),
+    "crashy": ("crashed", None, None),
+}
+LEVELS = {"default": 1e-3, "high": 1e-9}
+STEPS = 120
+TAU = 0.01
+
+
+def _result_rows() -> list[dict]:
+    rows = []
+    for scenario, n in (("fig1", 35), ("fig8", 56)):
+        for step in range(0, 50, 10):
+            for solver, (status, runtime, res) in SOLVERS.items():
+                for level, tol in LEVELS.items():
+                    for start in ("cold", "warm"):
+                        ok = status == "solved"
+                        rows.append(
+                            {
+                                "instance": f"{scenario}/step_{step:05d}.npz",
+                                "scenario": scenario,
+                                "step": step,
+                                "n": n,
+                                "n_eq": 3,
+                                "n_ineq": 6 * n,
+                                "solver": solver,
+                                "settings": level,
+                                "start": start,
+                                "found": ok,
+                                "status": status,
+                                "runtime": runtime,
+                                "primal_residual": res if ok else math.inf,
+                                "dual_residual": res if ok else math.inf,
+                                "duality_gap": res if ok else math.inf,
+                                "x_error": 10 * res if ok else math.inf,
+                                "obj_rel_error": res if ok else math.inf,
+                                "x": [0.0] * n if ok else None,
+                                "success": ok and res <= tol,
+                                "success_tol": tol,
+                                "time_limit": TIME_LIMIT,
+                                "warm_started": start == "warm" and step > 0,
+                                "reference_solver": "quadprog",
+                                "error": None if ok else "worker died with signal 11",
+                            }
+                        )
+    return rows
+
+
+def _record(disturbance: float | None, recovers: bool = True) -> pd.DataFrame:
+    """A closed-loop record of a slowly moving arm (no solver involved).
+
+    After the disturbance the error jumps by 1 cm and decays in 50 ms if
+    ``recovers``, else stays.
+    """
+    t = np.arange(STEPS) * TAU
+    theta = THETA0 + 0.2 * np.sin(np.outer(t, np.arange(1, 8)))
+    u = np.gradient(theta, TAU, axis=0)
+    dd = np.gradient(u, TAU, axis=0)
+    f = np.array([PANDA.fk(th) for th in theta])
+    r_d = f + 1e-4 * np.cos(t)[:, None]
+    if disturbance is not None:
+        after = t >= disturbance
+        decay = np.exp(-(t[after] - disturbance) / 0.05) if recovers else 1.0
+        r_d[after, 0] += 0.01 * decay
+    rec = pd.DataFrame({"k": np.arange(STEPS), "t": t})
+    for prefix, values in (("theta", theta), ("u", u), ("ddtheta", dd)):
+        rec[joint_columns(prefix)] = values
+    for i, axis in enumerate("xyz"):
+        rec[f"r_d_{axis}"] = r_d[:, i]
+        rec[f"f_{axis}"] = f[:, i]
+    rec["error"] = np.linalg.norm(f - r_d, axis=1)
+    rec["status"] = "solved"
+    rec["accepted"] = True
+    rec["fallback"] = ""
+    rec.loc[5, "fallback"] = "relaxed"
+    rec["solver_used"] = "x"
+    rec["solve_time"] = 1e-4 * (1 + np.arange(STEPS) % 3)
+    rec["iterations"] = 3.0
+    return rec
+
+
+def _loop(folder: Path) -> None:
+    rows = []
+    plan = {
+        ("fig1", "rhc"): ("reference", "rnn-realtime", "dnn-realtime-g100"),
+        ("fig8", "rhc"): ("rnn-realtime",),
+        ("fig8-man", "man"): ("reference",),
+        ("fig8-mvn", "mvn"): ("reference",),
+    }
+    for (scenario, scheme), configs in plan.items():
+        t_d = 0.5 if scenario.startswith("fig8") else None
+        for config in configs:
+            rec = _record(t_d, recovers=scheme != "mvn")
+            path = folder / "loop" / scenario / f"{config}.csv"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            rec.to_csv(path, index=False)
+            m = loop_metrics(rec, PANDA.limits, t_d).as_dict()
+            rows.append(
+                {
+                    "scenario": scenario,
+                    "scheme": scheme,
+                    "config": config,
+                    "solver": config.split("-")[0],
+                    "settings": json.dumps({}),
+                    "status": "ok",
+                    "complete": True,
+                    **m,
+                    "disturbance_time": math.nan if t_d is None else t_d,
+                    "record": f"{scenario}/{config}.csv",
+                }
+            )
+    rows.append(
+        {"scenario": "fig1", "scheme": "rhc", "config": "osqp", "status": "crashed",
+         "complete": False, "record": "", "error": "child exit code -11"}
+    )  # fmt: skip
+    pd.DataFrame(rows).to_csv(folder / "loop" / "summary.csv", index=False)
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str]:
+    results = tmp_path_factory.mktemp("results")
+    pq.write_table(pa.Table.from_pylist(_result_rows(), schema=SCHEMA), results / RESULTS_FILE)
+    _loop(results)
+    out = tmp_path_factory.mktemp("report")
+    assert main([str(results), "--out", str(out)]) == 0
+    return results, out, (out / "report.md").read_text(encoding="utf-8")
+
+
+def test_sections_present(report: tuple[Path, Path, str]) -> None:
+    results, _, text = report
+    for heading in (
+        "# qpbench report",
+        "**Package and solver versions**",
+        "## Instance families",
+        "## Solvers per settings level",
+        "**Winner per metric",
+        "### Settings `default`",
+        "### Settings `high`",
+        "## Closed loop",
+        "**Closed loop `fig1`",
+        "## Table II: schemes",
+        "paper's numbers on the paper's own path",
+        "## Figures",
+    ):
+        assert heading in text, heading
+    digest = hashlib.sha256((results / RESULTS_FILE).read_bytes()).hexdigest()
+    assert digest in text
+    assert "shift s = 1 ms" in text
+    assert "2.789e-04" in text and "3.315e-03" in text and "3.142e-04" in text
+
+
+def test_figures_present(report: tuple[Path, Path, str]) -> None:
+    _, out, text = report
+    for name in (
+        "fig1_fig1",
+        "fig8_fig8",
+        "fig7_dnn",
+        "fig9_mvn",
+        "fig10_man",
+        "loop_runtime_fig1",
+        "runtime_by_step_default",
+        "performance_profile",
+        "residuals_default",
+        "residuals_high",
+    ):
+        path = out / "figures" / f"{name}.png"
+        assert path.stat().st_size > 1000, name
+        assert f"figures/{name}.png" in text
+    assert "could not be drawn" not in text
+
+
+def test_missing_parts_are_noted(report: tuple[Path, Path, str]) -> None:
+    text = report[2]
+    assert "Fig. 2: no record of `fig2`; skipped." in text
+    assert "Fig. 3: no record of `fig3a` or `fig3b`; skipped." in text
+    assert "not run" in text  # fig1-man / fig1-mvn in Table II
+
+
+def test_failing_solver_is_reported_as_failing(report: tuple[Path, Path, str]) -> None:
+    text = report[2]
+    crashy = [line for line in text.splitlines() if line.startswith("| crashy")]
+    assert len(crashy) == 4  # 2 levels × cold/warm
+    for line in crashy:
+        assert "| 0.0 " in line  # success rate
+        assert "crashed 10" in line
+        assert f"| {1e3 * TIME_LIMIT:.3g} " in line  # counted at the time limit
+    loop_osqp = [line for line in text.splitlines() if line.startswith("| osqp ")]
+    assert any("| crashed" in line for line in loop_osqp)
+    assert "child exit code -11" in text
+
+
+def test_scheme_table_returns_to_path(report: tuple[Path, Path, str]) -> None:
+    lines = report[2].splitlines()
+    mvn = next(line for line in lines if line.startswith("| MVN (16)"))
+    man = next(line for line in lines if line.startswith("| MAN (15)"))
+    assert "| no " in mvn
+    assert "| yes (" in man
+
+
+def test_failures_count_at_time_limit() -> None:
+    df = add_effective_runtime(pd.DataFrame(_result_rows()))
+    stats = solver_stats(df[df["settings"] == "default"])
+    assert stats.loc[("crashy", "cold"), "median"] == TIME_LIMIT
+    assert stats.loc[("crashy", "cold"), "success"] == 0.0
+    assert stats.loc[("fast", "cold"), "shgeom_ratio"] == 1.0
+
+
+def test_shifted_geometric_mean() -> None:
+    assert shifted_geometric_mean(np.array([2e-3, 2e-3])) == pytest.approx(2e-3)
+    value = shifted_geometric_mean(np.array([0.0, 3e-3]), shift=1e-3)
+    assert value == pytest.approx(1e-3)  # sqrt(1e-3 * 4e-3) - 1e-3
+
+
+def test_corrupt_parquet_is_a_clean_error(tmp_path: Path) -> None:
+    (tmp_path / RESULTS_FILE).write_bytes(b"PAR1 this is not parquet")
+    with pytest.raises(ReportError) as info:
+        main([str(tmp_path), "--out", str(tmp_path / "out"), "--no-figures"])
+    assert isinstance(info.value, QPBenchError)
+    assert "unreadable results table" in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_missing_directory_is_a_clean_error(tmp_path: Path) -> None:
+    with pytest.raises(ReportError, match="no such results directory"):
+        main([str(tmp_path / "nope"), "--out", str(tmp_path / "out")])
+
+
+def test_empty_directory_gives_a_report(tmp_path: Path) -> None:
+    assert main([str(tmp_path), "--out", str(tmp_path / "out")]) == 0
+    text = (tmp_path / "out" / "report.md").read_text(encoding="utf-8")
+    assert "no `results.parquet`" in text
+    assert "No closed-loop results" in text
