@@ -68,6 +68,7 @@ def arm_view(ax: Axes, record: pd.DataFrame, robot: Robot, n_poses: int = 6) -> 
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
     ax.set_title(f"tracking process ({n_poses} poses, light → dark)")
+    ax.tick_params(labelsize="x-small")
     ax.set_aspect("equal")
     ax.view_init(elev=20, azim=-60)
 
@@ -87,6 +88,7 @@ def tracking_error(
     positive = e[e > ERROR_FLOOR]
     if positive.size:  # an exact zero at t = 0 would stretch the axis over decades
         ax.set_ylim(bottom=max(ERROR_FLOOR, float(np.percentile(positive, 1)) / 3))
+    ax.set_ylim(top=max(ax.get_ylim()[1], 3 * RECOVERY_THRESHOLD))  # keep the 1e-3 m line
     if mark_fallbacks and "fallback" in record:
         fb = record["fallback"].fillna("").astype(str)
         for kind, marker in (("relaxed", "tab:orange"), ("brake", "tab:red")):

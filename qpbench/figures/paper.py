@@ -35,7 +35,9 @@ def arm_figure(
     panels.tracking_error(ax, record, disturbance_time)
     ax.set_title("tracking error")
     for i, quantity in enumerate(("angle", "velocity", "acceleration")):
-        panels.joints(fig.add_subplot(grid[1, i]), record, robot.limits, quantity, disturbance_time)
+        ax = fig.add_subplot(grid[1, i])
+        panels.joints(ax, record, robot.limits, quantity, disturbance_time, legend=False)
+    _joint_legend(fig, ax)
     fig.suptitle(title)
     return fig
 

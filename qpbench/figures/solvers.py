@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from .style import color, new_figure
+from .style import DISTURBANCE_STYLE, color, new_figure
 
 logger = logging.getLogger(__name__)
 
@@ -28,20 +28,33 @@ RESIDUALS = {
 }
 
 
-def loop_runtime_figure(records: Mapping[str, pd.DataFrame], title: str) -> Figure:
-    """Solver time per step [s] along the closed-loop trajectory, one line per config."""
+def loop_runtime_figure(
+    records: Mapping[str, pd.DataFrame],
+    title: str,
+    disturbance_time: float | None = None,
+    window: int = 25,
+) -> Figure:
+    """Solver time per step [s] along the closed-loop trajectory, one colour per config.
+
+    Each step is a faint dot; the line is the running median over ``window`` steps.
+    """
     fig = new_figure(11, 4.5)
     ax = fig.add_subplot()
     for i, (label, record) in enumerate(records.items()):
         t = record["t"].to_numpy()
-        times = np.maximum(record["solve_time"].to_numpy(dtype=float), LOG_FLOOR)
-        med = np.nanmedian(times) * 1e3
-        ax.semilogy(t, times, color=color(i), lw=0.6, alpha=0.8, label=f"{label} ({med:.3g} ms)")
+        times = pd.Series(np.maximum(record["solve_time"].to_numpy(dtype=float), LOG_FLOOR))
+        smooth = times.rolling(window, center=True, min_periods=1).median()
+        med = float(times.median()) * 1e3
+        ax.scatter(t, times, s=1.5, color=color(i), alpha=0.25, linewidths=0)
+        ax.plot(t, smooth, color=color(i), lw=1.4, label=f"{label} (median {med:.3g} ms)")
+    if disturbance_time is not None and np.isfinite(disturbance_time):
+        ax.axvline(disturbance_time, label="disturbance", **DISTURBANCE_STYLE)
+    ax.set_yscale("log")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("solver time per step [s]")
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(fontsize="x-small", ncol=2, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    ax.set_title(title + " (legend: median per step)")
+    ax.legend(fontsize="x-small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_title(f"{title} (dots: steps; lines: running median of {window} steps)")
     return fig
 
 

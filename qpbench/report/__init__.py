@@ -1,0 +1,40 @@
+"""``qpbench report [RESULTS...] [--out reports/]``: Markdown report with PNG figures.
+
+Each RESULTS directory may hold
+
+- ``results.parquet`` (and ``journal.jsonl``): the instance benchmark of
+  ``qpbench solve`` (:mod:`qpbench.results`);
+- ``loop/summary.csv`` and ``loop/<scenario>/<config>.csv``: the closed-loop
+  comparison of ``qpbench loop`` (:mod:`qpbench.loop_compare`).
+
+The report is written section by section, as qpbenchmark does: a header
+(date, CPU, versions, git commit, sha256 of every input file), the instance
+families, one section per settings level (success rate, runtime statistics,
+residual medians, accuracy; cold and warm), the closed-loop table in the form of
+the paper's Table II, the scheme comparison (Table II proper) and the figures.
+Whatever is missing is said in the report and skipped. A RESULTS directory
+that does not exist or a file that cannot be read raises :class:`ReportError`.
+
+Runtime statistics follow SPEC section 6: a row that is not a success
+(``success`` false, which includes ``timeout``, ``error`` and ``crashed``)
+counts at its time limit, so no failing solver is dropped.
+"""
+
+from __future__ import annotations
+
+from .command import build_parser, main, write_report
+from .inputs import Inputs, ReportError, load_inputs
+from .stats import SHIFT, add_effective_runtime, shifted_geometric_mean, solver_stats
+
+__all__ = [
+    "SHIFT",
+    "Inputs",
+    "ReportError",
+    "add_effective_runtime",
+    "build_parser",
+    "load_inputs",
+    "main",
+    "shifted_geometric_mean",
+    "solver_stats",
+    "write_report",
+]

@@ -1,0 +1,47 @@
+"""Markdown helpers: titled tables and cell formatting."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import pandas as pd
+
+logger = logging.getLogger(__name__)
+
+#: A limit margin below this counts as a violation [rad, rad/s, rad/s²].
+MARGIN_TOL = -1e-9
+
+
+def markdown_table(df: pd.DataFrame, title: str, index: bool = True) -> str:
+    """A one-line bold title, then the table (``df.to_markdown``, or a plain pipe table)."""
+    try:
+        body = df.to_markdown(index=index, disable_numparse=True)
+    except ImportError:  # tabulate missing
+        frame = df.reset_index() if index else df
+        head = "| " + " | ".join(map(str, frame.columns)) + " |"
+        rule = "|" + "|".join("---" for _ in frame.columns) + "|"
+        lines = ["| " + " | ".join(map(str, row)) + " |" for row in frame.to_numpy()]
+        body = "\n".join([head, rule, *lines])
+    return f"**{title}**\n\n{body}\n"
+
+
+def number(v: object, fmt: str) -> str:
+    try:
+        x = float(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return "—"
+    if math.isnan(x):
+        return "—"
+    if math.isinf(x):
+        return "never"
+    return format(x, fmt)
+
+
+def margin_cell(v: object) -> str:
+    text = number(v, ".3g")
+    try:
+        bad = float(v) < MARGIN_TOL  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        bad = False
+    return f"**{text} (violated)**" if bad else text

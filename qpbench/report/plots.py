@@ -1,0 +1,179 @@
+"""The figures section: which records and tables feed which figure, and captions."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from .. import figures
+from ..robot import PANDA
+from .inputs import CONFIG_ORDER, LEVELS, PAPER_CONFIGS, Inputs, config_key
+from .sections import SCHEMES
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class FigureWriter:
+    """Writes figures under ``out/figures`` and collects their Markdown."""
+
+    out: Path
+    parts: list[str] = field(default_factory=list)
+
+    def add(self, name: str, caption: str, build: Callable[[], object]) -> None:
+        """Build, save and reference one figure; a failure to draw is noted, not raised."""
+        path = self.out / "figures" / f"{name}.png"
+        try:
+            fig = build()
+            figures.save(fig, path)  # type: ignore[arg-type]
+        except Exception as exc:  # a figure must not take the whole report down
+            logger.exception("figure %s could not be drawn", name)
+            self.note(f"Figure `{name}` could not be drawn: {type(exc).__name__}: {exc}")
+            return
+        self.parts.append(f"![{name}](figures/{path.name})\n\n*{caption}*\n")
+
+    def note(self, text: str) -> None:
+        """A line saying what was skipped."""
+        self.parts.append(f"- {text}\n")
+
+
+def _shown(config: str) -> str:
+    return f"loop config `{config}`" + (
+        "" if config == PAPER_CONFIGS[0] else f" (`{PAPER_CONFIGS[0]}` record absent)"
+    )
+
+
+def paper_figures(inputs: Inputs, w: FigureWriter) -> None:
+    """Figs. 1, 2, 3, 7, 8 and 9-10 from the loop records."""
+    robot = PANDA
+    for scenario, fig_no in (("fig1", "1"), ("fig8", "8")):
+        config, rec = inputs.pick(scenario)
+        if not config:
+            w.note(f"Fig. {fig_no}: no record of `{scenario}`; skipped.")
+            continue
+        t_d = inputs.disturbance_time(scenario)
+        extra = f", disturbance at t = {t_d:g} s (red)" if t_d is not None else ""
+        w.add(
+            f"fig{fig_no}_{scenario}",
+            f"Fig. {fig_no}: `{scenario}`, {_shown(config)}{extra}. (a) top view, desired "
+            "dashed; (b) arm configurations; (c) tracking error; (d)-(f) joint angles, "
+            "velocities and accelerations, limits dashed.",
+            lambda rec=rec, s=scenario, c=config, t=t_d, f=fig_no: figures.arm_figure(
+                rec, robot, f"Fig. {f} — {s} ({c})", t
+            ),
+        )
+    config, rec = inputs.pick("fig2")
+    if config:
+        w.add(
+            "fig2",
+            f"Fig. 2: `fig2` (R1 = 0), {_shown(config)}: joint angles and velocities, "
+            "limits dashed.",
+            lambda: figures.joint_figure(rec, robot, f"Fig. 2 — fig2, R1 = 0 ({config})"),
+        )
+    else:
+        w.note("Fig. 2: no record of `fig2`; skipped.")
+    errs: dict[str, pd.DataFrame] = {}
+    labels = {"fig1": "fig1 (Q=100, N=5)", "fig3a": "fig3a (Q=20000)", "fig3b": "fig3b (N=Nu=2)"}
+    used = []
+    for scenario, label in labels.items():
+        config, rec = inputs.pick(scenario)
+        if config:
+            errs[f"{label}, {config}"] = rec
+            used.append(scenario)
+    if {"fig3a", "fig3b"} & set(used):
+        w.add(
+            "fig3",
+            "Fig. 3: tracking errors of `fig3a` and `fig3b` beside `fig1` (config in each "
+            "panel title); dashed grey line: 1e-3 m.",
+            lambda: figures.error_figure(errs, "Fig. 3 — tracking errors"),
+        )
+    else:
+        w.note("Fig. 3: no record of `fig3a` or `fig3b`; skipped.")
+    dnn = {}
+    for config, label in (("dnn-realtime-g100", "γ = 100"), ("dnn-realtime-g5e4", "γ = 5e4")):
+        rec = inputs.record("fig1", config)
+        if rec is not None:
+            dnn[f"{label} ({config})"] = rec
+    if dnn:
+        w.add(
+            "fig7_dnn",
+            "Fig. 7: `fig1` with the DNN solver in real-time mode at γ = 100 and γ = 5e4: "
+            "top view and tracking error; ticks on the error mark fallback steps.",
+            lambda: figures.dnn_figure(dnn, "Fig. 7 — DNN in the loop"),
+        )
+    else:
+        w.note("Fig. 7: no DNN real-time record of `fig1`; skipped.")
+    for scheme, fig_no in (("mvn", "9"), ("man", "10")):
+        scenario = f"fig8-{scheme}"
+        config, rec = inputs.pick(scenario, (*PAPER_CONFIGS, *CONFIG_ORDER))
+        if not config:
+            w.note(f"Fig. {fig_no}: no record of `{scenario}`; skipped.")
+            continue
+        t_d = inputs.disturbance_time(scenario)
+        name = SCHEMES[scheme][0]
+        w.add(
+            f"fig{fig_no}_{scheme}",
+            f"Fig. {fig_no} style: {name} on `{scenario}`, loop config `{config}`, under the "
+            "disturbance (red): top view, tracking error, joint angles and velocities with "
+            "limits dashed.",
+            lambda rec=rec, s=scenario, c=config, t=t_d, n=name: figures.scheme_figure(
+                {f"{n}, {c}": rec}, robot, f"{n} — {s}", t
+            ),
+        )
+
+
+def solver_figures(inputs: Inputs, w: FigureWriter) -> None:
+    """Runtime per step, performance profile and residual distributions."""
+    if inputs.loop is not None:
+        for scenario in sorted(inputs.loop["scenario"].unique()):
+            configs = sorted(
+                inputs.loop.loc[inputs.loop.scenario == scenario, "config"], key=config_key
+            )
+            recs = {c: r for c in configs if (r := inputs.record(scenario, c)) is not None}
+            if len(recs) < 2:
+                continue
+            absent = [c for c in configs if c not in recs]
+            status = inputs.loop.set_index(["scenario", "config"])["status"]
+            lost = ", ".join(f"`{c}` ({status.get((scenario, c), '?')})" for c in absent)
+            t_d = inputs.disturbance_time(scenario)
+            w.add(
+                f"loop_runtime_{scenario}",
+                f"Solver time per step along `{scenario}` in closed loop, one colour per config "
+                "(all solver calls of the step, fallbacks included)."
+                + (f" No record: {lost}." if lost else ""),
+                lambda recs=recs, s=scenario, t=t_d: figures.loop_runtime_figure(
+                    recs, f"Closed loop {s}: solver time per step", t
+                ),
+            )
+    df = inputs.results
+    if df is None:
+        w.note("Instance figures: no `results.parquet`; skipped.")
+        return
+    levels = [lv for lv in LEVELS if lv in set(df["settings"])]
+    for level in levels:
+        w.add(
+            f"runtime_by_step_{level}",
+            f"Runtime of each stored instance by step, settings `{level}`; solid cold, dashed "
+            "warm; x = failure, drawn at its time limit.",
+            lambda lv=level: figures.instance_runtime_figure(
+                df, lv, f"Runtime by step, settings {lv}"
+            ),
+        )
+    w.add(
+        "performance_profile",
+        "Performance profile: share of instances solved (success at the level's ε) "
+        "within time t, per settings level; solid cold, dashed warm.",
+        lambda: figures.profile_figure(df, levels, "Share of instances solved vs time"),
+    )
+    for level in levels:
+        w.add(
+            f"residuals_{level}",
+            f"Distribution of the primal residual, dual residual and duality gap at "
+            f"settings `{level}` (cold and warm pooled; boxes: quartiles, whiskers: "
+            "min-max; red dashed: ε).",
+            lambda lv=level: figures.residual_figure(df, lv, f"Residuals, settings {lv}"),
+        )
