@@ -1,4 +1,4 @@
-"""Command line: ``qpbench dump | loop | solve | bench | report | all | scenarios``.
+"""Command line: ``qpbench all | dump | solve | loop | report | bench | scenarios``.
 
 Bad input (a scenario or instance file, an unknown solver, a bad option) ends
 with one line on stderr and exit status 2.
@@ -118,6 +118,18 @@ def cmd_loop(args: argparse.Namespace) -> int:
     return loop_compare.main(args.rest)
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from . import report
+
+    return report.main(args.rest)
+
+
+def cmd_all(args: argparse.Namespace) -> int:
+    from . import pipeline
+
+    return pipeline.main(args.rest)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from . import bench
 
@@ -157,6 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
         ("solve", cmd_solve, "solve stored instances with many solvers (see solve -h)"),
         ("bench", cmd_bench, "time rnn against the other solvers (see bench -h)"),
         ("loop", cmd_loop, "each solver in the closed loop (see loop -h)"),
+        ("report", cmd_report, "write the Markdown report with figures (see report -h)"),
+        ("all", cmd_all, "dump, solve, loop and report in one go (see all -h)"),
     ):
         p = sub.add_parser(name, help=text, add_help=False)
         p.add_argument("rest", nargs=argparse.REMAINDER)
@@ -167,7 +181,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``qpbench`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        if not hasattr(args, "rest"):
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        args.rest = [*extra, *args.rest]
     level = logging.WARNING - 10 * args.verbose
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:

@@ -1,0 +1,198 @@
+"""``qpbench all``: dump, solve, closed-loop comparison and report, in one command.
+
+Each stage is resumable: a dump whose manifest is complete is kept, ``qpbench
+solve`` skips the rows it already has, and ``qpbench loop`` the runs in its
+summary. ``--quick`` runs short versions of everything (a first look, and the
+tests); the full plan's size is chosen so that it finishes on a 2-core machine
+in the time the README states.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import loop_compare, report, runner
+from .dump import dump_scenario, parse_step_filter
+from .errors import QPBenchError
+from .loop_solver import LoopSolver
+from .scenario import load_scenario
+from .store import MANIFEST
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DumpPlan:
+    """Which instances of a scenario the instance benchmark uses.
+
+    Attributes
+    ----------
+    scenario
+        Scenario name.
+    every
+        Keep every ``every``-th step.
+    window
+        Also keep the steps ``"a-b"``.
+    stop
+        Run only the first ``stop`` seconds [s].
+    """
+
+    scenario: str
+    every: int = 1
+    window: str | None = None
+    stop: float | None = None
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Everything ``qpbench all`` runs."""
+
+    dumps: tuple[DumpPlan, ...]
+    #: (scenarios, loop configs) pairs for the closed-loop comparison.
+    loops: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...]
+    repeats: int
+    time_limit: float  # per solver call in the instance benchmark [s]
+    loop_stop: float | None  # [s]
+    loop_time_limit: float  # per closed-loop run [s]
+
+
+ALL_CONFIGS = tuple(loop_compare.CONFIGS)
+PAPER_CONFIGS = ("reference", "rnn-realtime")
+
+FULL = Plan(
+    dumps=(
+        DumpPlan("fig1", every=10),
+        DumpPlan("fig8", every=10, window="195-215"),
+        DumpPlan("fig8-n5", every=1000, window="198-210", stop=3.0),
+        DumpPlan("experiment", every=50),
+    ),
+    loops=(
+        (("fig1", "fig8"), ALL_CONFIGS),
+        (("fig2", "fig3a", "fig3b", "fig8-n5"), PAPER_CONFIGS),
+        (("fig1-man", "fig1-mvn", "fig8-man", "fig8-mvn"), ("reference",)),
+    ),
+    repeats=3,
+    time_limit=0.1,
+    loop_stop=None,
+    loop_time_limit=900.0,
+)
+
+QUICK = Plan(
+    dumps=(
+        DumpPlan("fig1", every=20, stop=1.0),
+        DumpPlan("fig8-n5", every=1000, window="199-201", stop=2.05),
+        DumpPlan("experiment", every=20, stop=0.1),
+    ),
+    loops=(
+        (("fig1",), ("reference", "rnn-realtime", "dnn-realtime-g100", "osqp")),
+        (("fig8-man", "fig8-mvn"), ("reference",)),
+    ),
+    repeats=1,
+    time_limit=0.1,
+    loop_stop=2.5,
+    loop_time_limit=300.0,
+)
+
+
+def _dump_is_current(folder: Path, plan: DumpPlan) -> bool:
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return bool(manifest.get("complete")) and manifest.get("plan") == plan.__dict__
+
+
+def run_dumps(plan: Plan, dumps: Path, progress: bool) -> list[Path]:
+    """Stage 1: the instance dumps (kept if already complete with the same plan)."""
+    folders = []
+    for item in plan.dumps:
+        folder = dumps / item.scenario
+        folders.append(folder)
+        if _dump_is_current(folder, item):
+            logger.info("dump %s is current, kept", folder)
+            continue
+        result = dump_scenario(
+            load_scenario(item.scenario),
+            dumps,
+            LoopSolver(),
+            parse_step_filter(item.every, item.window),
+            progress=progress,
+            stop=item.stop,
+        )
+        manifest = json.loads((result.folder / MANIFEST).read_text())
+        manifest["plan"] = item.__dict__
+        (result.folder / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
+        print(f"  dumped {item.scenario}: {len(result.files)} instances")
+    return folders
+
+
+def run_all(plan: Plan, out: Path, report_dir: Path, progress: bool = True) -> int:
+    """Run every stage; return the exit status (0, or the first stage's failure)."""
+    timings: dict[str, float] = {}
+    status = 0
+
+    start = time.perf_counter()
+    print("[1/4] dumping instances")
+    folders = run_dumps(plan, out / "dumps", progress)
+    timings["dump"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    print("[2/4] solving instances")
+    solve_args = [str(f) for f in folders]
+    solve_args += ["--out", str(out), "--repeats", str(plan.repeats)]
+    solve_args += ["--time-limit", str(plan.time_limit)]
+    code = runner.main(solve_args)
+    if code not in (0,):
+        logger.warning("qpbench solve exited with status %d", code)
+        status = status or code
+    timings["solve"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    print("[3/4] closed-loop comparison")
+    for names, configs in plan.loops:
+        loop_compare.compare(
+            [load_scenario(n) for n in names],
+            [loop_compare.CONFIGS[c] for c in configs],
+            out,
+            time_limit=plan.loop_time_limit,
+            stop=plan.loop_stop,
+            progress=progress,
+        )
+    timings["loop"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    print("[4/4] writing the report")
+    report.main([str(out), "--out", str(report_dir)])
+    timings["report"] = time.perf_counter() - start
+
+    summary = loop_compare.read_summary(out)
+    bad = summary[summary.status != "ok"]
+    print(
+        "done in "
+        + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
+        + f" (total {sum(timings.values()):.0f} s); report in {report_dir}/"
+    )
+    if len(bad):
+        print(f"  {len(bad)} closed-loop runs did not finish: see the report")
+    return status
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``qpbench all [--quick] [--out results] [--report reports]``."""
+    parser = argparse.ArgumentParser(
+        prog="qpbench all", description="Dump, solve, compare in closed loop, and report."
+    )
+    parser.add_argument("--quick", action="store_true", help="short runs: a first look")
+    parser.add_argument("--out", type=Path, default=Path("results"), help="results directory")
+    parser.add_argument("--report", type=Path, default=Path("reports"), help="report directory")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = parser.parse_args(argv)
+    if args.out.exists() and not args.out.is_dir():
+        raise QPBenchError(f"{args.out}: not a directory")
+    return run_all(QUICK if args.quick else FULL, args.out, args.report, not args.no_progress)

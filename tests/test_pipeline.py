@@ -1,0 +1,34 @@
+"""``qpbench all --quick`` end to end: every stage runs and the report has its parts."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pandas as pd
+
+
+def test_quick_all_writes_results_loops_and_report(tmp_path):
+    out, rep = tmp_path / "results", tmp_path / "reports"
+    cmd = [sys.executable, "-m", "qpbench.cli", "all", "--quick", "--no-progress"]
+    result = subprocess.run(
+        [*cmd, "--out", str(out), "--report", str(rep)],
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "[4/4]" in result.stdout and "done in" in result.stdout
+    table = pd.read_parquet(out / "results.parquet")
+    assert {"fig1", "experiment", "fig8-n5"} <= set(table.scenario)
+    summary = pd.read_csv(out / "loop" / "summary.csv")
+    assert (summary.status == "ok").all()
+    text = next(rep.glob("*.md")).read_text()
+    assert "Instance families" in text
+    assert any((rep / "figures").glob("*.png"))
+    # Resume: a second run redoes nothing and still succeeds.
+    again = subprocess.run(
+        [*cmd, "--out", str(out), "--report", str(rep)], capture_output=True, text=True, timeout=400
+    )
+    assert again.returncode == 0, again.stderr
+    assert "0 new rows" in again.stdout
