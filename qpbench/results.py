@@ -285,3 +285,37 @@ class ResultsStore:
         if not self._journal.closed:
             self.consolidate()
             self._journal.close()
+
+
+def recompute_metrics(df: pd.DataFrame, dump_dir: Path | str, out_dir: Path | str) -> pd.DataFrame:
+    """Recompute every row's five metrics from its stored ``x``, ``y``, ``z``.
+
+    Parameters
+    ----------
+    df
+        A results table (e.g. :func:`load_results`).
+    dump_dir
+        The dump directory the ``instance`` names are relative to.
+    out_dir
+        The results directory, whose ``references/`` cache holds the
+        reference solutions.
+
+    Returns
+    -------
+    :
+        The recomputed metrics, one row per row of ``df`` (same index).
+    """
+    from qpbench import instances, kkt, reference_cache
+
+    names = ("primal_residual", "dual_residual", "duality_gap", "x_error", "obj_rel_error")
+    out: dict[Any, dict[str, float]] = {}
+    for instance, group in df.groupby("instance"):
+        path = Path(dump_dir) / str(instance)
+        problem = instances.read(path).problem
+        ref = reference_cache.load_cached(Path(out_dir), str(instance), instances.sha256_of(path))
+        x_ref = ref.x_ref if ref is not None else None
+        for idx, row in group.iterrows():
+            z_box = row.get("z_box", None)
+            m = kkt.kkt_metrics(problem, row["x"], row["y"], row["z"], x_ref, z_box)
+            out[idx] = m.as_dict()
+    return pd.DataFrame.from_dict(out, orient="index", columns=list(names)).loc[df.index]

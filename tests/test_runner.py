@@ -25,6 +25,7 @@ from qpbench.results import (
     ResultsStore,
     check_schema,
     load_results,
+    recompute_metrics,
 )
 
 pytestmark = pytest.mark.filterwarnings("ignore")
@@ -153,6 +154,8 @@ def test_results_table_recomputes(tmp_path: Path, capsys: pytest.CaptureFixture[
         for name, value in m.as_dict().items():
             assert getattr(row, name) == pytest.approx(value, rel=1e-12, abs=1e-300), name
         assert row.success == (m.within(row.success_tol))
+    recomputed = recompute_metrics(df, dump, out)
+    pd.testing.assert_frame_equal(recomputed, df[list(recomputed.columns)], check_exact=True)
     high = df[df.settings == "high"]
     assert (high[["primal_residual", "dual_residual", "duality_gap"]] <= 1e-9).all().all()
 
