@@ -187,6 +187,7 @@ def test_figures_present(report: tuple[Path, Path, str]) -> None:
         "fig7_dnn",
         "fig9_mvn",
         "fig10_man",
+        "schemes_fig8_error",
         "loop_runtime_fig1",
         "runtime_by_step_default",
         "performance_profile",

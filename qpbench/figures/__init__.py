@@ -15,7 +15,14 @@ canvas and released by :func:`.style.save`.
 
 from __future__ import annotations
 
-from .paper import arm_figure, dnn_figure, error_figure, joint_figure, scheme_figure
+from .paper import (
+    arm_figure,
+    dnn_figure,
+    error_figure,
+    joint_figure,
+    overlay_error_figure,
+    scheme_figure,
+)
 from .solvers import (
     instance_runtime_figure,
     loop_runtime_figure,
@@ -31,6 +38,7 @@ __all__ = [
     "instance_runtime_figure",
     "joint_figure",
     "loop_runtime_figure",
+    "overlay_error_figure",
     "profile_figure",
     "residual_figure",
     "save",

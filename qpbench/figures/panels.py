@@ -12,6 +12,7 @@ import logging
 import numpy as np
 import pandas as pd
 from matplotlib.axes import Axes
+from matplotlib.ticker import MaxNLocator
 
 from ..loop_metrics import RECOVERY_THRESHOLD, joint_columns
 from ..robot import JointLimits, Robot
@@ -69,6 +70,8 @@ def arm_view(ax: Axes, record: pd.DataFrame, robot: Robot, n_poses: int = 6) -> 
     ax.set_zlabel("z [m]")
     ax.set_title(f"tracking process ({n_poses} poses, light → dark)")
     ax.tick_params(labelsize="x-small")
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(4))
     ax.set_aspect("equal")
     ax.view_init(elev=20, azim=-60)
 

@@ -4,7 +4,8 @@
 - :func:`joint_figure`: Fig. 2 (angles and velocities);
 - :func:`error_figure`: Fig. 3 (tracking errors side by side);
 - :func:`dnn_figure`: Fig. 7 (top view and error per DNN setting);
-- :func:`scheme_figure`: Figs. 9-10 style (top view, error, angles, velocities).
+- :func:`scheme_figure`: Fig. 9 style (top view, error, angles, velocities);
+- :func:`overlay_error_figure`: several tracking errors on one axis.
 """
 
 from __future__ import annotations
@@ -104,4 +105,20 @@ def scheme_figure(
             ax.set_title(f"{label}: {what}", fontsize="small")
     _joint_legend(fig, axes[-1][3])
     fig.suptitle(title)
+    return fig
+
+
+def overlay_error_figure(
+    records: Mapping[str, pd.DataFrame], title: str, disturbance_time: float | None = None
+) -> Figure:
+    """Tracking errors of several labelled records on one log axis."""
+    fig = new_figure(9, 4.2)
+    ax = fig.add_subplot()
+    for i, (label, record) in enumerate(records.items()):
+        t_d = disturbance_time if i == len(records) - 1 else None  # one vertical line
+        panels.tracking_error(ax, record, t_d, label=label, col=color(i), mark_fallbacks=False)
+    handles, labels = ax.get_legend_handles_labels()
+    keep = {lab: h for h, lab in zip(handles, labels, strict=True)}  # drop repeated 1e-3 m
+    ax.legend(keep.values(), keep.keys(), fontsize="x-small", loc="best")
+    ax.set_title(title)
     return fig

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import pandas as pd
@@ -115,14 +116,36 @@ def paper_figures(inputs: Inputs, w: FigureWriter) -> None:
             continue
         t_d = inputs.disturbance_time(scenario)
         name = SCHEMES[scheme][0]
+        if scheme == "man":  # Fig. 10 has the six panels of Fig. 1
+            caption = (
+                f"Fig. {fig_no} style: {name} on `{scenario}`, loop config `{config}`, under the "
+                "disturbance (red): top view, arm, tracking error, joint angles, velocities "
+                "and accelerations with limits dashed."
+            )
+            title = f"Fig. {fig_no} — {name}, {scenario} ({config})"
+            build = partial(figures.arm_figure, rec, robot, title, t_d)
+        else:
+            caption = (
+                f"Fig. {fig_no} style: {name} on `{scenario}`, loop config `{config}`, under the "
+                "disturbance (red): top view, tracking error, joint angles and velocities with "
+                "limits dashed."
+            )
+            title = f"Fig. {fig_no} — {name}, {scenario}"
+            build = partial(figures.scheme_figure, {f"{name}, {config}": rec}, robot, title, t_d)
+        w.add(f"fig{fig_no}_{scheme}", caption, build)
+    schemes = {}
+    for scheme, (name, *_) in SCHEMES.items():
+        scenario = "fig8" if scheme == "rhc" else f"fig8-{scheme}"
+        config, rec = inputs.pick(scenario, (*PAPER_CONFIGS, *CONFIG_ORDER))
+        if config:
+            schemes[f"{name} ({scenario}, {config})"] = rec
+    if len(schemes) > 1:
+        t_d = inputs.disturbance_time("fig8")
         w.add(
-            f"fig{fig_no}_{scheme}",
-            f"Fig. {fig_no} style: {name} on `{scenario}`, loop config `{config}`, under the "
-            "disturbance (red): top view, tracking error, joint angles and velocities with "
-            "limits dashed.",
-            lambda rec=rec, s=scenario, c=config, t=t_d, n=name: figures.scheme_figure(
-                {f"{n}, {c}": rec}, robot, f"{n} — {s}", t
-            ),
+            "schemes_fig8_error",
+            "Tracking error of the schemes under the same disturbance (red), one line each: "
+            "the computed counterpart of Table II's 'returns to the given trajectory'.",
+            lambda: figures.overlay_error_figure(schemes, "Schemes under the disturbance", t_d),
         )
 
 
