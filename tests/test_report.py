@@ -261,3 +261,20 @@ def test_empty_directory_gives_a_report(tmp_path: Path) -> None:
     text = (tmp_path / "out" / "report.md").read_text(encoding="utf-8")
     assert "no `results.parquet`" in text
     assert "No closed-loop results" in text
+
+
+def test_corrupt_loop_summary_is_a_clean_error(tmp_path: Path) -> None:
+    (tmp_path / "loop").mkdir()
+    (tmp_path / "loop" / "summary.csv").write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(ReportError, match="loop summary"):
+        main([str(tmp_path), "--out", str(tmp_path / "out"), "--no-figures"])
+
+
+def test_records_without_summary(tmp_path: Path) -> None:
+    path = tmp_path / "loop" / "fig8" / "rnn-realtime.csv"
+    path.parent.mkdir(parents=True)
+    _record(0.5).to_csv(path, index=False)
+    assert main([str(tmp_path), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
+    text = (tmp_path / "out" / "report.md").read_text(encoding="utf-8")
+    assert "metrics recomputed from the records" in text
+    assert "**Closed loop `fig8`" in text

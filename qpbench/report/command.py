@@ -36,7 +36,9 @@ def write_report(
     body.append(section_schemes(inputs.loop))
     if with_figures:
         w = FigureWriter(out)
+        w.parts.append("### Paper figures\n")
         paper_figures(inputs, w)
+        w.parts.append("### Solver comparisons\n")
         solver_figures(inputs, w)
         body.append("## Figures\n\n" + "\n".join(w.parts))
     # The header comes last so that it lists every file read, records included.

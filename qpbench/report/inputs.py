@@ -163,7 +163,7 @@ def _summary_from_records(folder: Path) -> pd.DataFrame | None:
         scenario, config = path.parent.name, path.stem
         t_d = None
         try:
-            from .scenario import load_scenario
+            from ..scenario import load_scenario
 
             dist = load_scenario(scenario).disturbance
             t_d = dist.time if dist else None
