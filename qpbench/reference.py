@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from qpsolvers import Problem, Solution, available_solvers, solve_problem
+
+from .kkt import kkt_metrics
 
 logger = logging.getLogger(__name__)
 
@@ -65,21 +68,12 @@ class ReferenceSolution:
 
 
 def kkt_residuals(solution: Solution) -> tuple[float, float, float]:
-    """Primal residual, dual residual and duality gap; ``inf`` where undefined."""
-    if not solution.found or solution.x is None or not np.all(np.isfinite(solution.x)):
+    """Primal residual, dual residual and duality gap (:mod:`qpbench.kkt`); ``inf``
+    where undefined or when the solver reports no solution."""
+    if not solution.found:
         return (math.inf, math.inf, math.inf)
-    values = []
-    for method in (
-        solution.primal_residual,
-        solution.dual_residual,
-        solution.duality_gap,
-    ):
-        try:
-            value = float(method())
-        except (ValueError, TypeError):
-            value = math.inf
-        values.append(value if math.isfinite(value) else math.inf)
-    return (values[0], values[1], values[2])
+    m = kkt_metrics(solution.problem, solution.x, solution.y, solution.z)
+    return (m.primal_residual, m.dual_residual, m.duality_gap)
 
 
 def solve_reference(
@@ -104,7 +98,9 @@ def solve_reference(
         if name not in available_solvers:
             continue
         try:
-            solution = solve_problem(problem, solver=name, initvals=initvals, **settings)
+            with warnings.catch_warnings():  # dense-to-sparse and status notices
+                warnings.simplefilter("ignore")
+                solution = solve_problem(problem, solver=name, initvals=initvals, **settings)
         except Exception as exc:  # a solver failure is data, not a crash
             attempts[name] = f"error: {type(exc).__name__}: {exc}"
             logger.debug("reference solver %s raised %s", name, exc)

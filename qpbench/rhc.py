@@ -227,19 +227,7 @@ def build_qp(
 
 def settings_from_metadata(meta: Mapping[str, np.ndarray]) -> RHCSettings:
     """RHC settings stored in an instance file's metadata."""
-    limits = JointLimits(
-        **{
-            key: np.asarray(meta[key], dtype=float)
-            for key in (
-                "theta_min",
-                "theta_max",
-                "dtheta_min",
-                "dtheta_max",
-                "ddtheta_min",
-                "ddtheta_max",
-            )
-        }
-    )
+    limits = JointLimits.from_metadata(meta)
     return RHCSettings(
         tau=float(meta["tau"]),
         N=int(meta["N"]),

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,6 +37,17 @@ PANDA_FLANGE_D = 0.107
 THETA0 = np.array([0.0, -0.785472, 0.0, -2.35425, 0.0, 1.57164, 0.785465])
 
 
+#: Metadata names of the six limit vectors (SPEC section 5).
+LIMIT_KEYS = (
+    "theta_min",
+    "theta_max",
+    "dtheta_min",
+    "dtheta_max",
+    "ddtheta_min",
+    "ddtheta_max",
+)
+
+
 @dataclass(frozen=True)
 class JointLimits:
     """Box limits at the three levels of the RHC scheme.
@@ -56,6 +68,11 @@ class JointLimits:
     dtheta_max: Vector
     ddtheta_min: Vector
     ddtheta_max: Vector
+
+    @classmethod
+    def from_metadata(cls, meta: Mapping[str, np.ndarray]) -> JointLimits:
+        """Limits stored under their SPEC metadata names (instance files)."""
+        return cls(**{key: np.asarray(meta[key], dtype=float) for key in LIMIT_KEYS})
 
     def as_dict(self) -> dict[str, Vector]:
         """Return the six limit vectors by their SPEC metadata names."""

@@ -24,15 +24,6 @@ Array = NDArray[np.float64]
 #: Weight of the original cost in the relaxed QP (see :func:`soft_relaxation`).
 RELAX_WEIGHT = 1e-4
 
-_LIMIT_KEYS = (
-    "theta_min",
-    "theta_max",
-    "dtheta_min",
-    "dtheta_max",
-    "ddtheta_min",
-    "ddtheta_max",
-)
-
 
 def box_problem(A: Array, b: Array, lower: Array, upper: Array) -> Problem:
     """``min ½ xᵀx  s.t.  A x = b,  lower ≤ x ≤ upper`` as a dense Problem."""
@@ -74,7 +65,7 @@ def limits_metadata(limits: JointLimits) -> dict[str, np.ndarray]:
 
 def limits_from_metadata(meta: Mapping[str, np.ndarray]) -> JointLimits:
     """Joint limits stored in an instance file's metadata."""
-    return JointLimits(**{key: np.asarray(meta[key], dtype=float) for key in _LIMIT_KEYS})
+    return JointLimits.from_metadata(meta)
 
 
 def scalar(meta: Mapping[str, np.ndarray], key: str) -> float:
