@@ -14,6 +14,7 @@ from ..errors import QPBenchError
 from ..loop_metrics import loop_metrics
 from ..results import JOURNAL_FILE, KEY, RESULTS_FILE, SPEC_COLUMNS, load_results
 from ..robot import PANDA
+from ..scenario import load_scenario
 from ..store import sha256_file
 from .stats import add_effective_runtime
 
@@ -163,8 +164,6 @@ def _summary_from_records(folder: Path) -> pd.DataFrame | None:
         scenario, config = path.parent.name, path.stem
         t_d = None
         try:
-            from ..scenario import load_scenario
-
             dist = load_scenario(scenario).disturbance
             t_d = dist.time if dist else None
         except QPBenchError:

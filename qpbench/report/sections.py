@@ -44,6 +44,21 @@ def section_families(df: pd.DataFrame) -> str:
     )
 
 
+def _warm_note(df: pd.DataFrame) -> list[str]:
+    """A warning when `warm` rows were mostly not given initial values."""
+    warm = df[df["start"] == "warm"]
+    if warm.empty or "warm_started" not in warm:
+        return []
+    share = float(warm["warm_started"].fillna(False).astype(bool).mean())
+    if share >= 0.5:
+        return []
+    return [
+        f"**Note:** only {100 * share:.0f}% of the `warm` rows were actually given initial "
+        "values (the previous step's solution is needed, so a dump that keeps every K-th "
+        "step has none); `warm` ≈ `cold` here.\n"
+    ]
+
+
 def section_levels(df: pd.DataFrame, shift: float) -> str:
     """Winner summary, then one table per settings level."""
     levels = [lv for lv in LEVELS if lv in set(df["settings"])]
@@ -57,7 +72,9 @@ def section_levels(df: pd.DataFrame, shift: float) -> str:
         "(including `timeout`, `error` and `crashed`) counts at its time limit**. "
         f"Shifted geometric mean: exp(mean(log(t + s))) − s with shift s = {1e3 * shift:g} ms. "
         "Residual and `x_error` medians are over the rows that returned a value. "
-        "Bold: best value of the column among the solvers with the same start.\n",
+        "Bold: best value of the column among the solvers with the same start. "
+        "Solvers without a `warm` row take no initial values.\n",
+        *_warm_note(df),
         markdown_table(
             winners(df, levels, shift), "Winner per metric (value in brackets)", index=False
         ),
