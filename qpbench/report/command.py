@@ -36,6 +36,7 @@ def write_report(
     body.append(section_schemes(inputs.loop))
     if with_figures:
         w = FigureWriter(out)
+        w.clear_old()
         w.parts.append("### Paper figures\n")
         paper_figures(inputs, w)
         w.parts.append("### Solver comparisons\n")

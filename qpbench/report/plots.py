@@ -9,6 +9,7 @@ from functools import partial
 from pathlib import Path
 
 import pandas as pd
+from matplotlib.figure import Figure
 
 from .. import figures
 from ..robot import PANDA
@@ -25,17 +26,22 @@ class FigureWriter:
     out: Path
     parts: list[str] = field(default_factory=list)
 
-    def add(self, name: str, caption: str, build: Callable[[], object]) -> None:
+    def add(self, name: str, caption: str, build: Callable[[], Figure]) -> None:
         """Build, save and reference one figure; a failure to draw is noted, not raised."""
         path = self.out / "figures" / f"{name}.png"
         try:
             fig = build()
-            figures.save(fig, path)  # type: ignore[arg-type]
+            figures.save(fig, path)
         except Exception as exc:  # a figure must not take the whole report down
             logger.exception("figure %s could not be drawn", name)
             self.note(f"Figure `{name}` could not be drawn: {type(exc).__name__}: {exc}")
             return
         self.parts.append(f"![{name}](figures/{path.name})\n\n*{caption}*\n")
+
+    def clear_old(self) -> None:
+        """Remove the PNG files of a previous report, so none is left stale."""
+        for old in (self.out / "figures").glob("*.png"):
+            old.unlink()
 
     def note(self, text: str) -> None:
         """A line saying what was skipped."""
