@@ -1,0 +1,25 @@
+"""The paper's solvers inside the closed loop, through the disturbance of Fig. 8."""
+
+from __future__ import annotations
+
+import pytest
+
+from qpbench import register_solvers
+from qpbench.loop_compare import CONFIGS
+from qpbench.scenario import load_scenario
+from qpbench.simulate import simulate
+
+RECOVERY = 0.3  # s, the paper's Fig. 8 claim
+
+
+@pytest.mark.parametrize("config", ["rnn-converged", "rnn-realtime"])
+def test_neural_solver_rides_through_the_disturbance(config):
+    register_solvers()
+    scenario = load_scenario("fig8")
+    result = simulate(scenario, CONFIGS[config].loop_solver(scenario), stop=3.0)
+    m = result.metrics
+    assert result.complete
+    assert m.failed_steps == 0, result.record.status.value_counts().to_dict()
+    assert m.recovery_time <= RECOVERY
+    assert min(m.margin_theta, m.margin_dtheta) >= 0.0
+    assert m.margin_ddtheta >= -1e-6  # real-time mode: residuals ~1e-8, not 1e-12
