@@ -119,6 +119,9 @@ def _run_one(scenario_path: str, config_name: str, record_path: str, stop: float
     register_solvers()
     scenario = load_scenario(scenario_path)
     config = CONFIGS[config_name]
+    # One untimed step first, so that JIT compilation and imports are not counted
+    # as the first step's solve time.
+    simulate(scenario, config.loop_solver(scenario), stop=scenario.tau)
     result = simulate(scenario, config.loop_solver(scenario), stop=stop)
     result.record.to_csv(record_path, index=False)
     metrics = result.metrics.as_dict()
