@@ -26,6 +26,8 @@ from .store import MANIFEST
 
 logger = logging.getLogger(__name__)
 
+EXIT_INTERRUPTED = 130
+
 
 @dataclass(frozen=True)
 class DumpPlan:
@@ -65,29 +67,32 @@ class Plan:
 ALL_CONFIGS = tuple(loop_compare.CONFIGS)
 PAPER_CONFIGS = ("reference", "rnn-realtime")
 
+#: Contiguous windows of steps, so that warm starts come from the step before:
+#: fig1 mid-path, fig8 from the disturbance through the recovery, fig8-n5's
+#: infeasible steps, and experiment mid-path (its most constrained part).
 FULL = Plan(
     dumps=(
-        DumpPlan("fig1", every=10),
-        DumpPlan("fig8", every=10, window="195-215"),
-        DumpPlan("fig8-n5", every=1000, window="198-210", stop=3.0),
-        DumpPlan("experiment", every=50),
+        DumpPlan("fig1", every=1000, window="400-499"),
+        DumpPlan("fig8", every=1000, window="195-294"),
+        DumpPlan("fig8-n5", every=1000, window="198-210", stop=2.2),
+        DumpPlan("experiment", every=100_000, window="5000-5099", stop=5.1),
     ),
     loops=(
         (("fig1", "fig8"), ALL_CONFIGS),
         (("fig2", "fig3a", "fig3b", "fig8-n5"), PAPER_CONFIGS),
         (("fig1-man", "fig1-mvn", "fig8-man", "fig8-mvn"), ("reference",)),
     ),
-    repeats=3,
-    time_limit=0.1,
+    repeats=1,
+    time_limit=0.05,
     loop_stop=None,
     loop_time_limit=900.0,
 )
 
 QUICK = Plan(
     dumps=(
-        DumpPlan("fig1", every=20, stop=1.0),
+        DumpPlan("fig1", every=1000, window="50-59", stop=0.6),
         DumpPlan("fig8-n5", every=1000, window="199-201", stop=2.05),
-        DumpPlan("experiment", every=20, stop=0.1),
+        DumpPlan("experiment", every=1000, window="50-54", stop=0.06),
     ),
     loops=(
         (("fig1",), ("reference", "rnn-realtime", "dnn-realtime-g100", "osqp")),
@@ -148,7 +153,9 @@ def run_all(plan: Plan, out: Path, report_dir: Path, progress: bool = True) -> i
     solve_args += ["--out", str(out), "--repeats", str(plan.repeats)]
     solve_args += ["--time-limit", str(plan.time_limit)]
     code = runner.main(solve_args)
-    if code not in (0,):
+    if code == EXIT_INTERRUPTED:
+        return code
+    if code != 0:
         logger.warning("qpbench solve exited with status %d", code)
         status = status or code
     timings["solve"] = time.perf_counter() - start
