@@ -20,6 +20,9 @@ logger = logging.getLogger(__name__)
 
 StepFilter = Callable[[int], bool]
 
+#: Steps between rewrites of the partial manifest (``"complete": false``) [steps].
+MANIFEST_EVERY = 500
+
 
 @dataclass
 class DumpResult:
@@ -87,8 +90,9 @@ def dump_scenario(
 
     Notes
     -----
-    The manifest is written even if the run is interrupted (``"complete": false``),
-    and lists only the files actually written.
+    The manifest is rewritten every :data:`MANIFEST_EVERY` steps and at the end,
+    also when the run is interrupted (``"complete": false``); it lists only the
+    files actually written.
     """
     solver = solver or LoopSolver()
     folder = out / scenario.name
@@ -100,6 +104,7 @@ def dump_scenario(
     writer = InstanceWriter(folder)
     manifest = new_manifest(scenario.to_dict(), solver.label)
     manifest["stop"] = stop
+    manifest["complete"] = False
 
     def on_step(
         k: int,
@@ -113,6 +118,9 @@ def dump_scenario(
             meta["scheme"] = np.str_(controller.scheme)
             meta.update(controller.metadata(k, theta, u_prev))
             writer.submit(k, problem, meta)
+        if k % MANIFEST_EVERY == 0 and k > 0:  # survives even a crash of the process
+            manifest["files"] = writer.written()
+            write_manifest(folder, manifest)
 
     loop: ClosedLoopResult | None = None
     try:

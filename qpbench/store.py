@@ -287,6 +287,14 @@ class InstanceWriter:
         future = self._pool.submit(self._write, self.folder / name, problem, meta)
         self._futures.append((k, name, future))
 
+    def written(self) -> list[dict[str, Any]]:
+        """``[{name, k, sha256}]`` of the files finished so far (does not wait)."""
+        return [
+            {"name": name, "k": k, "sha256": future.result()}
+            for k, name, future in self._futures
+            if future.done() and future.exception() is None
+        ]
+
     def close(self) -> list[dict[str, Any]]:
         """Wait for every queued file; return ``[{name, k, sha256}]`` of those written."""
         files = []
