@@ -24,6 +24,19 @@ REFERENCE = "reference"
 DUAL_WARM_START = frozenset({"rnn", "dnn"})
 
 
+def _dual_warm_start(problem: Problem, previous: Solution) -> dict[str, np.ndarray]:
+    """``init_y``/``init_z`` from the previous solution where their sizes still fit.
+
+    After a fallback to the QP without (9e), the previous solution has no ``y``;
+    a multiplier of the wrong size is left out rather than passed on.
+    """
+    out = {}
+    for key, duals, rhs in (("init_y", previous.y, problem.b), ("init_z", previous.z, problem.h)):
+        if duals is not None and rhs is not None and np.shape(duals) == np.shape(rhs):
+            out[key] = duals
+    return out
+
+
 @dataclass
 class LoopOutcome:
     """One solve in the loop.
@@ -94,8 +107,7 @@ class LoopSolver:
                 else:
                     kwargs = dict(self.settings)
                     if initvals is not None and self.name in DUAL_WARM_START:
-                        kwargs["init_y"] = init.y
-                        kwargs["init_z"] = init.z
+                        kwargs.update(_dual_warm_start(problem, init))
                     solution = solve_problem(problem, solver=self.name, initvals=initvals, **kwargs)
                     found = bool(solution.found)
                     status = str(solution.extras.get("status", "found" if found else "failed"))
