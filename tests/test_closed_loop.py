@@ -6,6 +6,7 @@ These are the acceptance checks of issue 2, on the full-length scenarios.
 from __future__ import annotations
 
 import json
+
 import numpy as np
 import pytest
 
