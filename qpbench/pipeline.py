@@ -72,17 +72,17 @@ PAPER_CONFIGS = ("reference", "rnn-realtime")
 #: infeasible steps, and experiment mid-path (its most constrained part).
 FULL = Plan(
     dumps=(
-        DumpPlan("fig1", every=1000, window="400-499"),
-        DumpPlan("fig8", every=1000, window="195-294"),
+        DumpPlan("fig1", every=1000, window="400-599"),
+        DumpPlan("fig8", every=1000, window="195-394"),
         DumpPlan("fig8-n5", every=1000, window="198-210", stop=2.2),
-        DumpPlan("experiment", every=100_000, window="5000-5099", stop=5.1),
+        DumpPlan("experiment", every=100_000, window="5000-5199", stop=5.2),
     ),
     loops=(
         (("fig1", "fig8"), ALL_CONFIGS),
         (("fig2", "fig3a", "fig3b", "fig8-n5"), PAPER_CONFIGS),
         (("fig1-man", "fig1-mvn", "fig8-man", "fig8-mvn"), ("reference",)),
     ),
-    repeats=1,
+    repeats=3,
     time_limit=0.05,
     loop_stop=None,
     loop_time_limit=900.0,
