@@ -193,6 +193,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except QPBenchError as exc:
         print(f"qpbench: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except OSError as exc:  # unwritable output folder, full disk, ...
+        print(f"qpbench: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("qpbench: interrupted; results written so far are kept", file=sys.stderr)
         return EXIT_INTERRUPTED
