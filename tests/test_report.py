@@ -22,11 +22,12 @@ from qpbench.report import (
     shifted_geometric_mean,
     solver_stats,
 )
+from qpbench.report.stats import has_reference, no_reference_stats
 from qpbench.results import RESULTS_FILE, SCHEMA
 from qpbench.robot import PANDA, THETA0
 
 TIME_LIMIT = 2.0
-#: solver → (status, runtime [s], residual) of every row.
+#: solver → (status, runtime [s], residual) of every row with a reference.
 SOLVERS = {
     "fast": ("solved", 1e-4, 1e-12),
     "slow": ("solved", 1e-2, 1e-10),
@@ -35,44 +36,70 @@ SOLVERS = {
 LEVELS = {"default": 1e-3, "high": 1e-9}
 STEPS = 120
 TAU = 0.01
+#: Acceleration margin of one loop run of the fixture: a limit violation [rad/s²].
+VIOLATION = -2.5
 
 
-def _result_rows() -> list[dict]:
+#: The instance of the fixture without an accepted reference (an infeasible QP):
+#: "fast" says not found (correct), "slow" claims found (wrong), "crashy" crashes.
+NO_REF = "fig8/step_00050.npz"
+
+
+def _row(scenario: str, n: int, step: int, solver: str, level: str, start: str) -> dict:
+    status, runtime, res = SOLVERS[solver]
+    tol = LEVELS[level]
+    ok = status == "solved"
+    return {
+        "instance": f"{scenario}/step_{step:05d}.npz",
+        "scenario": scenario,
+        "step": step,
+        "n": n,
+        "n_eq": 3,
+        "n_ineq": 6 * n,
+        "solver": solver,
+        "settings": level,
+        "start": start,
+        "found": ok,
+        "status": status,
+        "runtime": runtime,
+        "primal_residual": res if ok else math.inf,
+        "dual_residual": res if ok else math.inf,
+        "duality_gap": res if ok else math.inf,
+        # "fast" made the reference: its x_error is 0 by construction.
+        "x_error": (0.0 if solver == "fast" else 10 * res) if ok else math.inf,
+        "obj_rel_error": res if ok else math.inf,
+        "x": [0.0] * n if ok else None,
+        "success": ok and res <= tol,
+        "success_tol": tol,
+        "time_limit": TIME_LIMIT,
+        "warm_started": start == "warm" and step > 0,
+        "reference_solver": "fast",
+        "error": None if ok else "worker died with signal 11",
+    }
+
+
+def _result_rows(with_no_ref: bool = True) -> list[dict]:
     rows = []
     for scenario, n in (("fig1", 35), ("fig8", 56)):
         for step in range(0, 50, 10):
-            for solver, (status, runtime, res) in SOLVERS.items():
-                for level, tol in LEVELS.items():
+            for solver in SOLVERS:
+                for level in LEVELS:
                     for start in ("cold", "warm"):
-                        ok = status == "solved"
-                        rows.append(
-                            {
-                                "instance": f"{scenario}/step_{step:05d}.npz",
-                                "scenario": scenario,
-                                "step": step,
-                                "n": n,
-                                "n_eq": 3,
-                                "n_ineq": 6 * n,
-                                "solver": solver,
-                                "settings": level,
-                                "start": start,
-                                "found": ok,
-                                "status": status,
-                                "runtime": runtime,
-                                "primal_residual": res if ok else math.inf,
-                                "dual_residual": res if ok else math.inf,
-                                "duality_gap": res if ok else math.inf,
-                                "x_error": 10 * res if ok else math.inf,
-                                "obj_rel_error": res if ok else math.inf,
-                                "x": [0.0] * n if ok else None,
-                                "success": ok and res <= tol,
-                                "success_tol": tol,
-                                "time_limit": TIME_LIMIT,
-                                "warm_started": start == "warm" and step > 0,
-                                "reference_solver": "quadprog",
-                                "error": None if ok else "worker died with signal 11",
-                            }
-                        )
+                        rows.append(_row(scenario, n, step, solver, level, start))
+    if with_no_ref:
+        for solver in SOLVERS:
+            for level in LEVELS:
+                for start in ("cold", "warm"):
+                    row = _row("fig8", 56, 50, solver, level, start)
+                    row["reference_solver"] = None
+                    row["x_error"] = row["obj_rel_error"] = None
+                    if solver == "fast":  # says "not found": correct
+                        row.update(found=False, status="not_solved", x=None, success=False)
+                        row.update(primal_residual=math.inf, dual_residual=math.inf)
+                        row.update(duality_gap=math.inf)
+                    elif solver == "slow":  # claims a solution far from feasible: wrong
+                        row.update(primal_residual=0.5, success=False)
+                    rows.append(row)
     return rows
 
 
@@ -125,6 +152,8 @@ def _loop(folder: Path) -> None:
             path.parent.mkdir(parents=True, exist_ok=True)
             rec.to_csv(path, index=False)
             m = loop_metrics(rec, PANDA.limits, t_d).as_dict()
+            if (scenario, config) == ("fig1", "dnn-realtime-g100"):
+                m["margin_ddtheta"] = VIOLATION
             rows.append(
                 {
                     "scenario": scenario,
@@ -160,12 +189,19 @@ def test_sections_present(report: tuple[Path, Path, str]) -> None:
     results, _, text = report
     for heading in (
         "# qpbench report",
+        "## At a glance",
         "**Package and solver versions**",
         "## Instance families",
-        "## Solvers per settings level",
-        "**Winner per metric",
+        "## Solvers per family and settings level",
+        "### Winner per metric, per family",
+        "**`fig1`: winner per metric",
+        "**`fig8`: winner per metric",
         "### Settings `default`",
         "### Settings `high`",
+        "**`fig1` at `default`",
+        "**`fig8` at `high`",
+        "### Pooled overview",
+        "## Instances without an accepted reference",
         "## Closed loop",
         "**Closed loop `fig1`",
         "## Table II: schemes",
@@ -173,6 +209,8 @@ def test_sections_present(report: tuple[Path, Path, str]) -> None:
         "## Figures",
     ):
         assert heading in text, heading
+    order = [text.index(h) for h in ("## At a glance", "## Run", "## Instance families")]
+    assert order == sorted(order)
     digest = hashlib.sha256((results / RESULTS_FILE).read_bytes()).hexdigest()
     assert digest in text
     assert "shift s = 1 ms" in text
@@ -198,6 +236,7 @@ def test_figures_present(report: tuple[Path, Path, str]) -> None:
         assert path.stat().st_size > 1000, name
         assert f"figures/{name}.png" in text
     assert "could not be drawn" not in text
+    assert "The 1 instances without an accepted reference are left out." in text
 
 
 def test_missing_parts_are_noted(report: tuple[Path, Path, str]) -> None:
@@ -207,17 +246,80 @@ def test_missing_parts_are_noted(report: tuple[Path, Path, str]) -> None:
     assert "not run" in text  # fig1-man / fig1-mvn in Table II
 
 
+def _section(text: str, start: str, end: str) -> str:
+    a = text.index(start)
+    return text[a : text.index(end, a + len(start))]
+
+
+def _table_lines(text: str, title: str, first: str) -> list[str]:
+    """Lines starting with ``first`` of the table under the bold ``title``."""
+    block = text[text.index(title) :].split("\n\n")[1]
+    return [line for line in block.splitlines() if line.startswith(first)]
+
+
 def test_failing_solver_is_reported_as_failing(report: tuple[Path, Path, str]) -> None:
     text = report[2]
-    crashy = [line for line in text.splitlines() if line.startswith("| crashy")]
-    assert len(crashy) == 4  # 2 levels × cold/warm
+    levels = _section(text, "## Solvers per family", "### Pooled overview")
+    crashy = [line for line in levels.splitlines() if line.startswith("| crashy")]
+    assert len(crashy) == 8  # 2 families × 2 levels × cold/warm
     for line in crashy:
         assert "| 0.0 " in line  # success rate
-        assert "crashed 10" in line
+        assert "crashed 5" in line  # the 5 instances with a reference of the family
         assert f"| {1e3 * TIME_LIMIT:.3g} " in line  # counted at the time limit
+    winners = _table_lines(text, "**`fig8`: winner per metric", "| high")
+    assert all("fast/slow (100.0)" in line for line in winners)
     loop_osqp = [line for line in text.splitlines() if line.startswith("| osqp ")]
     assert any("| crashed" in line for line in loop_osqp)
     assert "child exit code -11" in text
+
+
+def test_no_reference_instance_is_left_out_of_runtimes(report: tuple[Path, Path, str]) -> None:
+    text = report[2]
+    assert "**1 of the 11 instances have no accepted reference**" in text
+    fig8 = _table_lines(text, "**`fig8` at `high`", "| fast ")
+    assert len(fig8) == 2
+    for line in fig8:
+        # 5 instances, all solved in 0.1 ms: the infeasible one is not at the limit.
+        assert "| 5 " in line and "100.0" in line and f"{1e3 * TIME_LIMIT:.3g}" not in line
+    assert "5 of 6 instances (with reference)" in text
+    families = next(line for line in text.splitlines() if line.startswith("| fig8 "))
+    assert "| 5 " in families and "| 1 " in families and "fast (5)" in families
+
+
+def test_no_reference_table(report: tuple[Path, Path, str]) -> None:
+    text = report[2]
+    section = _section(text, "## Instances without an accepted reference", "## Closed loop")
+    assert "`fig8`: 1 (steps 50)" in section
+    assert "**Claimed a solution (wrong): `slow` at `default` cold (1 of 1)" in section
+    lines = section.splitlines()
+    slow = [line for line in lines if line.startswith("| slow")]
+    fast = [line for line in lines if line.startswith("| fast")]
+    crashy = [line for line in lines if line.startswith("| crashy")]
+    assert len(slow) == len(fast) == len(crashy) == 4
+    assert all("**1 (wrong)**" in line for line in slow)
+    assert all("| 1 " in line.split("| 0 ")[0] for line in fast)  # said not found
+    assert all("(wrong)" not in line for line in fast + crashy)
+    assert all("crashed 1" in line for line in crashy)
+
+
+def test_reference_solver_marked(report: tuple[Path, Path, str]) -> None:
+    text = report[2]
+    assert "reference by fast (its `x_error` is 0 by construction)" in text
+    fast = _table_lines(text, "**`fig1` at `default`", "| fast ")
+    assert all("0.0e+00 (ref.)" in line and "**0.0e+00" not in line for line in fast)
+    winners = _table_lines(text, "**`fig1`: winner per metric", "| default")
+    assert all(line.rstrip(" |").endswith("slow (1.0e-09)") for line in winners)
+
+
+def test_at_a_glance(report: tuple[Path, Path, str]) -> None:
+    glance = _section(report[2], "## At a glance", "## Run")
+    assert "`fig1` at `high` (5 instances): fastest **fast** (cold)" in glance
+    assert "100.00× ahead of slow" in glance
+    assert "claimed a solution on them (wrong): slow" in glance
+    assert "Closed loop `fig1`: MSRE of rnn-realtime" in glance and "vs reference" in glance
+    assert "Closed loop `fig8`: no `ok` run of reference." in glance
+    assert f"`fig1`/`dnn-realtime-g100` ddθ {VIOLATION:.3g} rad/s²" in glance
+    assert "`fig1`/`osqp` (crashed)" in glance
 
 
 def test_scheme_table_returns_to_path(report: tuple[Path, Path, str]) -> None:
@@ -229,11 +331,22 @@ def test_scheme_table_returns_to_path(report: tuple[Path, Path, str]) -> None:
 
 
 def test_failures_count_at_time_limit() -> None:
-    df = add_effective_runtime(pd.DataFrame(_result_rows()))
+    df = add_effective_runtime(pd.DataFrame(_result_rows(with_no_ref=False)))
     stats = solver_stats(df[df["settings"] == "default"])
     assert stats.loc[("crashy", "cold"), "median"] == TIME_LIMIT
     assert stats.loc[("crashy", "cold"), "success"] == 0.0
     assert stats.loc[("fast", "cold"), "shgeom_ratio"] == 1.0
+
+
+def test_no_reference_stats() -> None:
+    df = add_effective_runtime(pd.DataFrame(_result_rows()))
+    assert int((~has_reference(df)).sum()) == 12
+    table = no_reference_stats(df[~has_reference(df)]).set_index(["solver", "settings", "start"])
+    assert table.loc[("fast", "high", "cold"), "not_found"] == 1
+    assert table.loc[("slow", "high", "cold"), "found"] == 1
+    assert table.loc[("slow", "high", "cold"), "found_within_tol"] == 0
+    assert table.loc[("crashy", "high", "cold"), "no_answer"] == 1
+    assert table.loc[("crashy", "high", "cold"), "time_median"] == TIME_LIMIT
 
 
 def test_shifted_geometric_mean() -> None:

@@ -8,10 +8,12 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from .glance import section_glance
 from .header import section_header
 from .inputs import load_inputs
+from .levels import section_levels, section_no_reference
 from .plots import FigureWriter, paper_figures, solver_figures
-from .sections import section_families, section_levels, section_loop, section_schemes
+from .sections import section_families, section_loop, section_schemes
 from .stats import SHIFT
 
 logger = logging.getLogger(__name__)
@@ -27,6 +29,7 @@ def write_report(
     if inputs.results is not None and len(inputs.results):
         body.append(section_families(inputs.results))
         body.append(section_levels(inputs.results, shift))
+        body.append(section_no_reference(inputs.results))
     else:
         body.append("## Instances\n\nNo instance results (`results.parquet`): skipped.\n")
     if inputs.loop is not None and len(inputs.loop):
@@ -43,7 +46,8 @@ def write_report(
         solver_figures(inputs, w)
         body.append("## Figures\n\n" + "\n".join(w.parts))
     # The header comes last so that it lists every file read, records included.
-    text = section_header(inputs, dirs, shift) + "\n" + "\n".join(body)
+    glance = section_glance(inputs.results, inputs.loop, shift)
+    text = section_header(inputs, dirs, shift, glance) + "\n" + "\n".join(body)
     path = out / "report.md"
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text, encoding="utf-8")

@@ -15,6 +15,7 @@ from .. import figures
 from ..robot import PANDA
 from .inputs import CONFIG_ORDER, LEVELS, PAPER_CONFIGS, Inputs, config_key
 from .sections import SCHEMES
+from .stats import families, has_reference
 
 logger = logging.getLogger(__name__)
 
@@ -187,22 +188,37 @@ def solver_figures(inputs: Inputs, w: FigureWriter) -> None:
         w.add(
             f"runtime_by_step_{level}",
             f"Runtime of each stored instance by step, settings `{level}`; solid cold, dashed "
-            "warm; x = failure, drawn at its time limit.",
+            "warm; x = failure, drawn at its time limit; grey band: instance without an "
+            "accepted reference (every solver fails it, see that section).",
             lambda lv=level: figures.instance_runtime_figure(
                 df, lv, f"Runtime by step, settings {lv}"
             ),
         )
-    w.add(
-        "performance_profile",
-        "Performance profile: share of instances solved (success at the level's ε) "
-        "within time t, per settings level; solid cold, dashed warm.",
-        lambda: figures.profile_figure(df, levels, "Share of instances solved vs time"),
+    feasible = df[has_reference(df)]
+    fams = families(df)
+    n_out = int(df["instance"].nunique() - feasible["instance"].nunique())
+    left_out = (
+        f" The {n_out} instances without an accepted reference are left out." if n_out else ""
     )
-    for level in levels:
+    if fams:
         w.add(
-            f"residuals_{level}",
-            f"Distribution of the primal residual, dual residual and duality gap at "
-            f"settings `{level}` (cold and warm pooled; boxes: quartiles, whiskers: "
-            "min-max; red dashed: ε).",
-            lambda lv=level: figures.residual_figure(df, lv, f"Residuals, settings {lv}"),
+            "performance_profile",
+            "Performance profile: share of instances solved (success at the level's ε) "
+            "within time t; one row per settings level, one column per family; solid cold, "
+            "dashed warm." + left_out,
+            lambda: figures.profile_figure(
+                feasible, levels, "Share of instances solved vs time", fams
+            ),
         )
+        for level in levels:
+            w.add(
+                f"residuals_{level}",
+                f"Distribution of the primal residual, dual residual and duality gap at "
+                f"settings `{level}`, one row per family (cold and warm pooled; boxes: "
+                "quartiles, whiskers: min-max; red dashed: ε)." + left_out,
+                lambda lv=level: figures.residual_figure(
+                    feasible, lv, f"Residuals, settings {lv}", fams
+                ),
+            )
+    else:
+        w.note("Performance profile and residuals: no instance has an accepted reference.")

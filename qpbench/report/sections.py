@@ -1,4 +1,6 @@
-"""Report sections: instance families, settings levels, closed loop, Table II."""
+"""Report sections: instance families, closed loop, Table II.
+
+The solver sections are in :mod:`.levels`, the headline in :mod:`.glance`."""
 
 from __future__ import annotations
 
@@ -7,9 +9,9 @@ import math
 
 import pandas as pd
 
-from .inputs import CONFIG_ORDER, LEVELS, PAPER_CONFIGS, config_key
+from .inputs import CONFIG_ORDER, PAPER_CONFIGS, config_key
 from .markdown import margin_cell, markdown_table, number
-from .stats import format_stats, solver_stats, winners
+from .stats import family_key, has_reference, reference_solvers
 
 logger = logging.getLogger(__name__)
 
@@ -21,7 +23,9 @@ def section_families(df: pd.DataFrame) -> str:
     def values(s: pd.Series) -> str:
         return ", ".join(str(v) for v in sorted(s.dropna().unique()))
 
-    for scenario, g in df.groupby("scenario"):
+    for scenario, g in sorted(df.groupby("scenario"), key=lambda kv: family_key(str(kv[0]))):
+        with_ref = g.loc[has_reference(g), "instance"].nunique()
+        refs = reference_solvers(g)
         rows.append(
             {
                 "scenario": scenario,
@@ -33,63 +37,23 @@ def section_families(df: pd.DataFrame) -> str:
                 "solvers": g["solver"].nunique(),
                 "settings": values(g["settings"]),
                 "rows": len(g),
-                "reference solver": values(g["reference_solver"])
-                if "reference_solver" in g
-                else "—",
+                "with reference": with_ref,
+                "without reference": g["instance"].nunique() - with_ref,
+                "reference solver (instances)": ", ".join(f"{k} ({v})" for k, v in refs.items())
+                or "—",
             }
         )
     table = pd.DataFrame(rows).set_index("scenario")
-    return "## Instance families\n\n" + markdown_table(
-        table, "Instances per scenario (n variables, n_eq equalities, n_ineq inequalities)"
+    return (
+        "## Instance families\n\n"
+        + markdown_table(
+            table, "Instances per scenario (n variables, n_eq equalities, n_ineq inequalities)"
+        )
+        + "\n'with reference': instances whose reference solution (SPEC 6: its own residuals "
+        "≤ 1e-9) was accepted; the reference solver is the one that produced it, so its "
+        "own `x_error` is 0 by construction. Instances without one are left out of the "
+        "runtime statistics and shown in their own section.\n"
     )
-
-
-def _warm_note(df: pd.DataFrame) -> list[str]:
-    """A warning when `warm` rows were mostly not given initial values."""
-    warm = df[df["start"] == "warm"]
-    if warm.empty or "warm_started" not in warm:
-        return []
-    share = float(warm["warm_started"].fillna(False).astype(bool).mean())
-    if share >= 0.5:
-        return []
-    return [
-        f"**Note:** only {100 * share:.0f}% of the `warm` rows were actually given initial "
-        "values (the previous step's solution is needed, so a dump that keeps every K-th "
-        "step has none); `warm` ≈ `cold` here.\n"
-    ]
-
-
-def section_levels(df: pd.DataFrame, shift: float) -> str:
-    """Winner summary, then one table per settings level."""
-    levels = [lv for lv in LEVELS if lv in set(df["settings"])]
-    levels += sorted(set(df["settings"]) - set(LEVELS))
-    tol = df.groupby("settings")["success_tol"].first().to_dict() if "success_tol" in df else {}
-    parts = [
-        "## Solvers per settings level\n",
-        "Success: the solver reports a solution and the primal residual, dual residual "
-        "and duality gap are all ≤ ε of the level (`default` is judged at 1e-3). "
-        "Runtime statistics are over all rows; **a row that is not a success "
-        "(including `timeout`, `error` and `crashed`) counts at its time limit**. "
-        f"Shifted geometric mean: exp(mean(log(t + s))) − s with shift s = {1e3 * shift:g} ms. "
-        "Residual and `x_error` medians are over the rows that returned a value. "
-        "Bold: best value of the column among the solvers with the same start. "
-        "Solvers without a `warm` row take no initial values.\n",
-        *_warm_note(df),
-        markdown_table(
-            winners(df, levels, shift), "Winner per metric (value in brackets)", index=False
-        ),
-    ]
-    for level in levels:
-        stats = solver_stats(df[df["settings"] == level], shift)
-        eps = tol.get(level)
-        head = f"### Settings `{level}`" + (f" (ε = {eps:g})" if eps else "") + "\n"
-        parts += [
-            head,
-            markdown_table(
-                format_stats(stats), f"Solvers at `{level}`, cold and warm", index=False
-            ),
-        ]
-    return "\n".join(parts)
 
 
 def loop_table(rows: pd.DataFrame) -> pd.DataFrame:
