@@ -209,7 +209,7 @@ def test_sections_present(report: tuple[Path, Path, str]) -> None:
         "## Figures",
     ):
         assert heading in text, heading
-    order = [text.index(h) for h in ("## At a glance", "## Run", "## Instance families")]
+    order = [text.index(h) for h in ("## At a glance", "## Run and inputs", "## Instance families")]
     assert order == sorted(order)
     digest = hashlib.sha256((results / RESULTS_FILE).read_bytes()).hexdigest()
     assert digest in text

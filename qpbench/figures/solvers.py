@@ -58,15 +58,22 @@ def loop_runtime_figure(
     return fig
 
 
-def instance_runtime_figure(df: pd.DataFrame, settings: str, title: str) -> Figure:
+def _families(df: pd.DataFrame, families: Sequence[str] | None) -> list[str]:
+    return list(families) if families is not None else sorted(df["scenario"].unique())
+
+
+def instance_runtime_figure(
+    df: pd.DataFrame, settings: str, title: str, families: Sequence[str] | None = None
+) -> Figure:
     """Runtime [s] of each instance by step, per solver, cold (solid) and warm (dashed).
 
     One panel per scenario; failures are drawn at their time limit with an ``x``;
     the steps whose instance has no accepted reference (``reference_solver``
-    null) are shaded grey.
+    null) are shaded grey. ``families`` fixes the panels and their order
+    (default: every scenario, sorted).
     """
     data = df[df["settings"] == settings]
-    scenarios = sorted(data["scenario"].unique())
+    scenarios = _families(data, families)
     solvers = sorted(df["solver"].unique())
     n = max(len(scenarios), 1)
     fig = new_figure(6.0 * n + 2.0, 4.3)
@@ -111,10 +118,6 @@ def instance_runtime_figure(df: pd.DataFrame, settings: str, title: str) -> Figu
     fig.legend(fontsize="x-small", loc="outside right upper")
     fig.suptitle(title)
     return fig
-
-
-def _families(df: pd.DataFrame, families: Sequence[str] | None) -> list[str]:
-    return list(families) if families is not None else sorted(df["scenario"].unique())
 
 
 def profile_figure(

@@ -7,17 +7,25 @@ Each RESULTS directory may hold
 - ``loop/summary.csv`` and ``loop/<scenario>/<config>.csv``: the closed-loop
   comparison of ``qpbench loop`` (:mod:`qpbench.loop_compare`).
 
-The report is written section by section, as qpbenchmark does: a header
-(date, CPU, versions, git commit, sha256 of every input file), the instance
-families, one section per settings level (success rate, runtime statistics,
-residual medians, accuracy; cold and warm), the closed-loop table in the form of
-the paper's Table II, the scheme comparison (Table II proper) and the figures.
-Whatever is missing is said in the report and skipped. A RESULTS directory
-that does not exist or a file that cannot be read raises :class:`ReportError`.
+The report is written section by section, as qpbenchmark does: a title and a
+generated *At a glance* list (:mod:`.glance`: fastest solver per family at
+``high``, closed-loop MSRE of rnn-realtime vs reference, limit violations), a
+header (date, CPU, versions, git commit, sha256 of every input file), the
+instance families (with the solver that made each family's references), the
+solver sections (:mod:`.levels`: a winner table per family, then per settings
+level one table per family, and a pooled overview), the instances without an
+accepted reference in their own table (did each solver say "not found", or
+wrongly claim a solution?), the closed-loop table in the form of the paper's
+Table II, the scheme comparison (Table II proper) and the figures. Whatever is
+missing is said in the report and skipped. A RESULTS directory that does not
+exist or a file that cannot be read raises :class:`ReportError`.
 
 Runtime statistics follow SPEC section 6: a row that is not a success
 (``success`` false, which includes ``timeout``, ``error`` and ``crashed``)
-counts at its time limit, so no failing solver is dropped.
+counts at its time limit, so no failing solver is dropped. They are taken per
+family, over the instances with an accepted reference only
+(:func:`~.stats.has_reference`); the others would count at the time limit for
+every solver and are judged apart.
 """
 
 from __future__ import annotations

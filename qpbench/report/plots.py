@@ -15,7 +15,7 @@ from .. import figures
 from ..robot import PANDA
 from .inputs import CONFIG_ORDER, LEVELS, PAPER_CONFIGS, Inputs, config_key
 from .sections import SCHEMES
-from .stats import families, has_reference
+from .stats import families, family_key, has_reference
 
 logger = logging.getLogger(__name__)
 
@@ -184,6 +184,7 @@ def solver_figures(inputs: Inputs, w: FigureWriter) -> None:
         w.note("Instance figures: no `results.parquet`; skipped.")
         return
     levels = [lv for lv in LEVELS if lv in set(df["settings"])]
+    order = sorted((str(s) for s in df["scenario"].unique()), key=family_key)
     for level in levels:
         w.add(
             f"runtime_by_step_{level}",
@@ -191,7 +192,7 @@ def solver_figures(inputs: Inputs, w: FigureWriter) -> None:
             "warm; x = failure, drawn at its time limit; grey band: instance without an "
             "accepted reference (every solver fails it, see that section).",
             lambda lv=level: figures.instance_runtime_figure(
-                df, lv, f"Runtime by step, settings {lv}"
+                df, lv, f"Runtime by step, settings {lv}", order
             ),
         )
     feasible = df[has_reference(df)]
