@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import time
@@ -15,6 +16,7 @@ from qpbench.scenario import load_scenario
 
 
 def segfault_solver(problem, initvals=None, verbose=False, **kwargs):
+    faulthandler.disable()  # a deliberate crash: no traceback dump in the test log
     os.kill(os.getpid(), signal.SIGSEGV)
 
 
