@@ -208,3 +208,47 @@ def test_samples(name: str, problem: qpsolvers.Problem) -> None:
         assert sol.x is None or np.all(np.isfinite(sol.x))
         return
     assert_matches(sol, ref.solution, "converged")
+
+
+def _fresh(problem: qpsolvers.Problem, **kw: object) -> qpsolvers.Solution:
+    from qpbench.solvers.rnn import clear_cache
+
+    clear_cache()
+    return rnn_solve_problem(problem, **kw)
+
+
+def _same_solution(a: qpsolvers.Solution, b: qpsolvers.Solution) -> None:
+    assert a.extras["status"] == b.extras["status"]
+    assert a.extras["iterations"] == b.extras["iterations"]
+    for u, v in ((a.x, b.x), (a.y, b.y), (a.z, b.z), (a.z_box, b.z_box)):
+        assert (u is None) == (v is None)
+        if u is not None:
+            np.testing.assert_array_equal(u, v)
+
+
+@pytest.mark.parametrize("box", [False, True])
+def test_factor_cache_never_stale(box: bool) -> None:
+    """Reused factors give bitwise the cache-free result, also after in-place edits."""
+    pb = random_qp(20, 3, 30, box=box, seed=7)
+    other = random_qp(20, 3, 30, box=box, seed=8)  # same sizes: same cache slot
+    for _ in range(2):
+        _same_solution(rnn_solve_problem(pb), _fresh(pb))
+        _same_solution(rnn_solve_problem(other), _fresh(other))
+    # in-place edits of P, of a row of A and of a row of G must not reuse stale factors
+    rnn_solve_problem(pb)
+    pb.P[0, 0] += 0.5
+    _same_solution(rnn_solve_problem(pb), _fresh(pb))
+    rnn_solve_problem(pb)
+    pb.A[1, 2] += 0.25
+    pb.b[:] = pb.A @ np.linalg.lstsq(pb.A, pb.b, rcond=None)[0]
+    _same_solution(rnn_solve_problem(pb), _fresh(pb))
+    for row in (0, 29):
+        rnn_solve_problem(pb)
+        pb.G[row] *= -1.0
+        pb.h[row] = abs(pb.h[row]) + 1.0
+        _same_solution(rnn_solve_problem(pb), _fresh(pb))
+    # a sign-of-zero change is a content change too (bitwise comparison)
+    pb.P[0, 1] = pb.P[1, 0] = 0.0
+    rnn_solve_problem(pb)
+    pb.P[0, 1] = pb.P[1, 0] = -0.0
+    _same_solution(rnn_solve_problem(pb), _fresh(pb))

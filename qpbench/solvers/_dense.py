@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import qpsolvers
 
+from ._jit import njit
+
 logger = logging.getLogger(__name__)
 
 
@@ -61,8 +63,67 @@ def _dense(M: object) -> np.ndarray:
     return np.ascontiguousarray(M, dtype=np.float64)
 
 
+@njit
+def _all_below_inf(h: np.ndarray) -> bool:
+    """True if every entry of ``h`` is ``< +inf`` (False on NaN)."""
+    for i in range(h.shape[0]):  # noqa: SIM110 (explicit loop for numba)
+        if not h[i] < np.inf:
+            return False
+    return True
+
+
+def _plain(M: object, ndim: int) -> bool:
+    """True if ``M`` is a C-contiguous float64 ndarray with ``ndim`` dimensions."""
+    return (
+        type(M) is np.ndarray and M.ndim == ndim and M.dtype == np.float64 and M.flags.c_contiguous
+    )
+
+
+_EMPTY_IDX = np.zeros(0, dtype=np.int64)
+_EMPTY_IDX.flags.writeable = False
+_ARANGE: dict[int, np.ndarray] = {}
+
+
+def _arange(k: int) -> np.ndarray:
+    """A read-only ``np.arange(k)``, shared between calls."""
+    r = _ARANGE.get(k)
+    if r is None:
+        r = np.arange(k)
+        r.flags.writeable = False
+        if len(_ARANGE) < 64:
+            _ARANGE[k] = r
+    return r
+
+
+def _to_dense_plain(problem: qpsolvers.Problem) -> DenseQP | None:
+    """Fast path of :func:`to_dense`: dense float64 arrays, ``G``, no box.
+
+    Returns None when the problem is not of that form (the general path then
+    gives the same result).
+    """
+    P, q, G, h, A, b = problem.P, problem.q, problem.G, problem.h, problem.A, problem.b
+    if problem.lb is not None or problem.ub is not None or G is None or h is None:
+        return None
+    if not (_plain(P, 2) and _plain(q, 1) and _plain(G, 2) and _plain(h, 1)):
+        return None
+    n = q.shape[0]
+    mi = h.shape[0]
+    if P.shape != (n, n) or G.shape != (mi, n) or mi == 0 or not _all_below_inf(h):
+        return None  # (also NaN in h: the general path drops those rows)
+    if A is None or b is None:
+        A = np.zeros((0, n))
+        b = np.zeros(0)
+    elif not (_plain(A, 2) and _plain(b, 1) and A.shape == (b.shape[0], n)):
+        return None
+    # positional: P, q, A, b, G, h, g_rows, lb_idx, ub_idx, has_box, n_g
+    return DenseQP(P, q, A, b, G, h, _arange(mi), _EMPTY_IDX, _EMPTY_IDX, False, mi)
+
+
 def to_dense(problem: qpsolvers.Problem) -> DenseQP:
     """Convert a qpsolvers problem to :class:`DenseQP`.
+
+    The arrays of the problem are used without a copy where they already have
+    the right form (the solvers only read them).
 
     Parameters
     ----------
@@ -74,6 +135,9 @@ def to_dense(problem: qpsolvers.Problem) -> DenseQP:
     :
         The dense one-sided form.
     """
+    fast = _to_dense_plain(problem)
+    if fast is not None:
+        return fast
     P = _dense(problem.P)
     q = _dense(problem.q).reshape(-1)
     n = q.shape[0]
@@ -155,6 +219,8 @@ def split_duals(qp: DenseQP, mu: np.ndarray) -> tuple[np.ndarray | None, np.ndar
         if the problem has no ``G``) and ``z_box = z_ub - z_lb`` (None if no box).
     """
     k = qp.g_rows.shape[0]
+    if not qp.has_box and k == qp.n_g == mu.shape[0]:
+        return (mu.copy() if k > 0 else None), None  # every row is one of G's
     z = None
     if qp.n_g > 0:
         z = np.zeros(qp.n_g)
@@ -173,8 +239,16 @@ def join_duals(qp: DenseQP, z: np.ndarray | None, z_box: np.ndarray | None) -> n
 
     Missing parts are zero; negative parts are clipped to zero.
     """
-    mu = np.zeros(qp.h.shape[0])
     k = qp.g_rows.shape[0]
+    if (
+        not qp.has_box
+        and k == qp.n_g == qp.h.shape[0]
+        and type(z) is np.ndarray
+        and z.dtype == np.float64
+        and z.shape == (k,)
+    ):
+        return np.maximum(z, 0.0)  # every row is one of G's
+    mu = np.zeros(qp.h.shape[0])
     if z is not None and qp.n_g > 0:
         z = np.asarray(z, dtype=np.float64).reshape(-1)
         if z.shape[0] == qp.n_g:

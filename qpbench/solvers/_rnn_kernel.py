@@ -44,7 +44,9 @@ ST_MAX_ITER = 1
 ST_STALLED = 2
 ST_NONFINITE = 3
 
-INFO_SIZE = 10  # status, iters, alpha_sum, e_inf, prim, dual, gap, reg_p, reg_s, n_grad
+# info: status, iters, alpha_sum, e_inf, prim, dual, gap, reg_p, reg_s, n_grad,
+# objective ½xᵀPx + qᵀx and 1.0 if (x, λ, μ) is finite, at the final state
+INFO_SIZE = 12
 
 _INV_SQRT2 = 1.0 / math.sqrt(2.0)
 
@@ -58,6 +60,15 @@ def phi_eta(s: np.ndarray, mu: np.ndarray, eta: float, out: np.ndarray) -> None:
         w = math.sqrt(a * a + c * c)
         fb = 2.0 * a * c / (a + c + w) if a + c > 0.0 else a + c - w
         out[i] = eta * fb + (1.0 - eta) * max(a, 0.0) * max(c, 0.0)
+
+
+@njit
+def zero_nonfinite(x: np.ndarray, lam: np.ndarray, mu: np.ndarray) -> None:
+    """Set the non-finite entries of three vectors to zero, in place."""
+    for v in (x, lam, mu):
+        for i in range(v.shape[0]):
+            if not np.isfinite(v[i]):
+                v[i] = 0.0
 
 
 @njit
@@ -117,6 +128,47 @@ def _chol(M: np.ndarray, reg0: float) -> tuple[np.ndarray, float]:
     for i in range(k):
         L[i, i] = math.sqrt(abs(M[i, i]) + scale)
     return L, -1.0
+
+
+@njit
+def _same1(a: np.ndarray, b: np.ndarray) -> bool:
+    """Bitwise equality of two float64 vectors of the same length."""
+    ia = a.view(np.int64)
+    ib = b.view(np.int64)
+    for i in range(ia.shape[0]):  # noqa: SIM110 (explicit loop for numba)
+        if ia[i] != ib[i]:
+            return False
+    return True
+
+
+@njit
+def _same2(a: np.ndarray, b: np.ndarray) -> bool:
+    """Bitwise equality of two C-contiguous float64 matrices of the same shape."""
+    for i in range(a.shape[0]):  # noqa: SIM110 (explicit loop for numba)
+        if not _same1(a[i], b[i]):
+            return False
+    return True
+
+
+def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
+    """Empty factor cache for :func:`rnn_newton` (problem sizes n, me, mi).
+
+    Order: state ``[valid, reg_p]``, copy of ``P``, ``L``, ``Lᵀ``, copy of
+    ``A``, ``L⁻¹Aᵀ`` rows, their valid flags, copy of ``G``, ``L⁻¹Gᵀ`` rows,
+    their valid flags.
+    """
+    return (
+        np.zeros(2),
+        np.zeros((n, n)),
+        np.zeros((n, n)),
+        np.zeros((n, n)),
+        np.zeros((me, n)),
+        np.zeros((me, n)),
+        np.zeros(me, dtype=np.bool_),
+        np.zeros((mi, n)),
+        np.zeros((mi, n)),
+        np.zeros(mi, dtype=np.bool_),
+    )
 
 
 @njit
@@ -198,6 +250,16 @@ def rnn_newton(
     max_iter: int,
     info: np.ndarray,
     dir_out: np.ndarray,
+    c_state: np.ndarray,
+    c_P: np.ndarray,
+    c_L: np.ndarray,
+    c_LT: np.ndarray,
+    c_A: np.ndarray,
+    c_VA: np.ndarray,
+    c_have_a: np.ndarray,
+    c_G: np.ndarray,
+    c_VG: np.ndarray,
+    c_have_g: np.ndarray,
 ) -> None:
     """Drive ``e(y) - t`` to zero from ``y = (x, lam, mu)`` (updated in place).
 
@@ -208,6 +270,13 @@ def rnn_newton(
     the Euler step 1/(2κγ)), final ‖e - t‖∞, the three residuals, the
     regularizations used and the number of gradient fallback steps.
     ``dir_out`` receives the last step direction (for infeasibility checks).
+
+    ``c_*`` is a factor cache (see :func:`new_cache`) that may be reused
+    across calls with the same shapes: the Cholesky factor of ``P`` is reused
+    only if ``P`` is bitwise equal to the copy ``c_P`` it was computed from,
+    and a row ``L⁻¹aᵢ`` / ``L⁻¹gᵢ`` only if that row of ``A`` / ``G`` is
+    bitwise equal to its stored copy, so the results are bitwise the same as
+    without the cache.
     """
     n = x.shape[0]
     me = lam.shape[0]
@@ -215,13 +284,28 @@ def rnn_newton(
     drop = 1e-14
     sigma = 1e-4
 
-    Lp, reg_p = _chol(P, 1e-12)
-    LpT = np.ascontiguousarray(Lp.T)
-    # V rows: L⁻¹ aᵢ for equality rows (fixed), L⁻¹ gᵢ cached for inequality rows
-    VA = np.zeros((me, n))
+    if c_state[0] == 1.0 and _same2(P, c_P):
+        reg_p = c_state[1]
+    else:
+        L0, reg_p = _chol(P, 1e-12)
+        c_P[:, :] = P
+        c_L[:, :] = L0
+        c_LT[:, :] = L0.T
+        c_have_a[:] = False
+        c_have_g[:] = False
+        c_state[0] = 1.0
+        c_state[1] = reg_p
+    Lp = c_L
+    LpT = c_LT
+    # V rows: L⁻¹ aᵢ for equality rows (fixed), L⁻¹ gᵢ for inequality rows
+    # (computed on first use), both kept in the cache
+    VA = c_VA
     for i in range(me):
-        _fwd(Lp, A[i], VA[i])
-    VG = np.empty((mi, n))
+        if not (c_have_a[i] and _same1(A[i], c_A[i])):
+            _fwd(Lp, A[i], VA[i])
+            c_A[i] = A[i]
+            c_have_a[i] = True
+    VG = c_VG
     have = np.zeros(mi, dtype=np.bool_)
 
     s = np.empty(mi)
@@ -245,6 +329,7 @@ def rnn_newton(
     in_s = np.zeros(mi, dtype=np.bool_)
     tmp = np.empty(n)
 
+    Px = np.zeros(n)
     alpha_sum = 0.0
     reg_s_max = 0.0
     n_grad = 0
@@ -339,7 +424,10 @@ def rnn_newton(
                 idx[ns] = i
                 ns += 1
                 if not have[i]:
-                    _fwd(Lp, G[i], VG[i])
+                    if not (c_have_g[i] and _same1(G[i], c_G[i])):
+                        _fwd(Lp, G[i], VG[i])
+                        c_G[i] = G[i]
+                        c_have_g[i] = True
                     have[i] = True
             elif r3[i] != 0.0:
                 c = r3[i] / dm[i]
@@ -505,3 +593,16 @@ def rnn_newton(
     info[7] = reg_p
     info[8] = reg_s_max
     info[9] = n_grad
+    # the loop always ends right after the residuals, so Px is P @ x here
+    obj = 0.0
+    for j in range(n):
+        obj += x[j] * (0.5 * Px[j] + q[j])
+    total = 0.0
+    for j in range(n):
+        total += x[j]
+    for i in range(me):
+        total += lam[i]
+    for i in range(mi):
+        total += mu[i]
+    info[10] = obj
+    info[11] = 1.0 if np.isfinite(total) else 0.0

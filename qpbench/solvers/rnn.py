@@ -63,12 +63,41 @@ from ._rnn_kernel import (
     ST_MAX_ITER,
     ST_NONFINITE,
     ST_STALLED,
+    new_cache,
     phi_eta,
     rnn_newton,
+    zero_nonfinite,
 )
 from .certificates import infeasibility_status
 
 logger = logging.getLogger(__name__)
+
+_CACHE_SIZE = 8
+_CACHE: dict[tuple[int, int, int], tuple[np.ndarray, ...]] = {}
+
+
+def _factor_cache(qp: DenseQP) -> tuple[np.ndarray, ...]:
+    """The kernel's factor cache for the problem's sizes (a small LRU).
+
+    The kernel validates every cached factor against a bitwise copy of the
+    data it came from, so sharing one cache between problems of the same size
+    is safe; the kernel holds the GIL, so calls from several threads do not
+    interleave.
+    """
+    key = (qp.n, qp.b.shape[0], qp.h.shape[0])
+    cache = _CACHE.pop(key, None)
+    if cache is None:
+        cache = new_cache(*key)
+        if len(_CACHE) >= _CACHE_SIZE:
+            del _CACHE[next(iter(_CACHE))]
+    _CACHE[key] = cache
+    return cache
+
+
+def clear_cache() -> None:
+    """Drop the factor caches of :func:`rnn_solve_problem`."""
+    _CACHE.clear()
+
 
 _STATUS = {
     ST_CONVERGED: "solved",
@@ -118,11 +147,15 @@ class RNNSettings:
     @classmethod
     def from_kwargs(cls, kwargs: dict[str, Any]) -> RNNSettings:
         """Build settings from keyword settings, ignoring unknown keys with a log."""
-        known = {k: v for k, v in kwargs.items() if k in cls.__dataclass_fields__}
-        for k in kwargs.keys() - known.keys():
-            logger.debug("rnn: ignoring unknown setting %r", k)
-        st = cls(**known)
-        if st.mode not in ("converged", "realtime"):
+        fields = cls.__dataclass_fields__
+        if all(k in fields for k in kwargs):
+            st = cls(**kwargs)
+        else:
+            known = {k: v for k, v in kwargs.items() if k in fields}
+            for k in kwargs.keys() - known.keys():
+                logger.debug("rnn: ignoring unknown setting %r", k)
+            st = cls(**known)
+        if st.mode != "converged" and st.mode != "realtime":
             raise qpsolvers.ParamError(
                 f"rnn: mode must be 'converged' or 'realtime', not {st.mode!r}"
             )
@@ -176,8 +209,7 @@ def _initial_state(
     if st.init_y is not None and me > 0:
         lam[:] = np.asarray(st.init_y, dtype=np.float64).reshape(-1)
     mu = join_duals(qp, st.init_z, st.init_z_box)
-    for v in (x, lam, mu):
-        v[~np.isfinite(v)] = 0.0
+    zero_nonfinite(x, lam, mu)
     return x, lam, mu
 
 
@@ -199,10 +231,11 @@ def _run_converged(
     direction = np.zeros(n + me + mi)
     tol = _tolerance(qp, st)
     zeros = (np.zeros(n), np.zeros(me), np.zeros(mi))
+    cache = _factor_cache(qp)
     if st.time_limit is None:
         rnn_newton(
             qp.P, qp.q, qp.A, qp.b, qp.G, qp.h, x, lam, mu, *zeros,
-            st.eta, 0.0, tol, tol, tol, True, st.max_iter, info, direction,
+            st.eta, 0.0, tol, tol, tol, True, st.max_iter, info, direction, *cache,
         )  # fmt: skip
         return info, direction
     deadline = time.perf_counter() + st.time_limit
@@ -212,7 +245,7 @@ def _run_converged(
         chunk = min(5, st.max_iter - done)
         rnn_newton(
             qp.P, qp.q, qp.A, qp.b, qp.G, qp.h, x, lam, mu, *zeros,
-            st.eta, 0.0, tol, tol, tol, True, chunk, info, direction,
+            st.eta, 0.0, tol, tol, tol, True, chunk, info, direction, *cache,
         )  # fmt: skip
         done += int(info[1])
         total[2] += info[2]
@@ -241,6 +274,7 @@ def _run_realtime(
     iters = 0
     substeps = 0
     status = ST_CONVERGED
+    cache = _factor_cache(qp)
     while t < st.window * (1.0 - 1e-12):
         dt = min(dt, st.window - t)
         e0 = error_function(qp, x, lam, mu, st.eta)
@@ -254,6 +288,7 @@ def _run_realtime(
             qp.P, qp.q, qp.A, qp.b, qp.G, qp.h, xs, ls, ms,
             target[:n], target[n : n + me], target[n + me :],
             st.eta, tol, 0.0, 0.0, 0.0, False, min(st.max_iter, 30), info, direction,
+            *cache,
         )  # fmt: skip
         iters += int(info[1])
         if info[0] == ST_CONVERGED:
@@ -334,9 +369,14 @@ def rnn_solve_problem(
         info, direction, pseudo_time, substeps = _run_realtime(qp, x, lam, mu, st)
     code = int(info[0])
     status = "time_limit" if code == -1 else _STATUS[code]
-    if st.mode == "realtime" and code == ST_CONVERGED:
+    converged_mode = st.mode == "converged"
+    if not converged_mode and code == ST_CONVERGED:
         status = "realtime"
-    finite = code != ST_NONFINITE and bool(np.isfinite(x.sum() + lam.sum() + mu.sum()))
+    if converged_mode:
+        # the kernel's final state is the returned state
+        finite = code != ST_NONFINITE and info[11] == 1.0
+    else:
+        finite = code != ST_NONFINITE and bool(np.isfinite(x.sum() + lam.sum() + mu.sum()))
     if not finite:
         status = "nonfinite"
     if status not in ("solved", "realtime"):
@@ -345,15 +385,17 @@ def rnn_solve_problem(
     sol.found = status in ("solved", "realtime")
     if finite:
         z = np.maximum(mu, 0.0)
-        prim, dual, gap = (
-            _residuals(qp, x, lam, z)
-            if code != ST_CONVERGED or st.mode != "converged"
-            else (info[4], info[5], info[6])
-        )
+        if converged_mode:
+            # SPEC §6 residuals (with z = μ₊) and objective of the final
+            # state, computed by the kernel at its last residual evaluation
+            prim, dual, gap = info[4], info[5], info[6]
+            sol.obj = float(info[10])
+        else:
+            prim, dual, gap = _residuals(qp, x, lam, z)
+            sol.obj = float(0.5 * x @ qp.P @ x + qp.q @ x)
         sol.x = x
         sol.y = lam
         sol.z, sol.z_box = split_duals(qp, z)
-        sol.obj = float(0.5 * x @ qp.P @ x + qp.q @ x)
         e_inf = float(info[3])
     else:
         prim = dual = gap = e_inf = math.inf
