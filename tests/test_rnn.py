@@ -229,26 +229,30 @@ def _same_solution(a: qpsolvers.Solution, b: qpsolvers.Solution) -> None:
 @pytest.mark.parametrize("box", [False, True])
 def test_factor_cache_never_stale(box: bool) -> None:
     """Reused factors give bitwise the cache-free result, also after in-place edits."""
+
+    def solve(problem: qpsolvers.Problem) -> qpsolvers.Solution:
+        return rnn_solve_problem(problem, reuse_factors=True)
+
     pb = random_qp(20, 3, 30, box=box, seed=7)
     other = random_qp(20, 3, 30, box=box, seed=8)  # same sizes: same cache slot
     for _ in range(2):
-        _same_solution(rnn_solve_problem(pb), _fresh(pb))
-        _same_solution(rnn_solve_problem(other), _fresh(other))
+        _same_solution(solve(pb), _fresh(pb))
+        _same_solution(solve(other), _fresh(other))
     # in-place edits of P, of a row of A and of a row of G must not reuse stale factors
-    rnn_solve_problem(pb)
+    solve(pb)
     pb.P[0, 0] += 0.5
-    _same_solution(rnn_solve_problem(pb), _fresh(pb))
-    rnn_solve_problem(pb)
+    _same_solution(solve(pb), _fresh(pb))
+    solve(pb)
     pb.A[1, 2] += 0.25
     pb.b[:] = pb.A @ np.linalg.lstsq(pb.A, pb.b, rcond=None)[0]
-    _same_solution(rnn_solve_problem(pb), _fresh(pb))
+    _same_solution(solve(pb), _fresh(pb))
     for row in (0, 29):
-        rnn_solve_problem(pb)
+        solve(pb)
         pb.G[row] *= -1.0
         pb.h[row] = abs(pb.h[row]) + 1.0
-        _same_solution(rnn_solve_problem(pb), _fresh(pb))
+        _same_solution(solve(pb), _fresh(pb))
     # a sign-of-zero change is a content change too (bitwise comparison)
     pb.P[0, 1] = pb.P[1, 0] = 0.0
-    rnn_solve_problem(pb)
+    solve(pb)
     pb.P[0, 1] = pb.P[1, 0] = -0.0
-    _same_solution(rnn_solve_problem(pb), _fresh(pb))
+    _same_solution(solve(pb), _fresh(pb))

@@ -76,8 +76,12 @@ _CACHE_SIZE = 8
 _CACHE: dict[tuple[int, int, int], tuple[np.ndarray, ...]] = {}
 
 
-def _factor_cache(qp: DenseQP) -> tuple[np.ndarray, ...]:
+def _factor_cache(qp: DenseQP, reuse: bool) -> tuple[np.ndarray, ...]:
     """The kernel's factor cache for the problem's sizes (a small LRU).
+
+    Within one call the factors are always reused across Newton iterations.
+    Across calls only with ``reuse``: otherwise every entry is marked invalid
+    first, so that a call is as stateless as any other solver's.
 
     The kernel validates every cached factor against a bitwise copy of the
     data it came from, so sharing one cache between problems of the same size
@@ -90,6 +94,10 @@ def _factor_cache(qp: DenseQP) -> tuple[np.ndarray, ...]:
         cache = new_cache(*key)
         if len(_CACHE) >= _CACHE_SIZE:
             del _CACHE[next(iter(_CACHE))]
+    elif not reuse:
+        cache[0][0] = 0.0  # the factor of P (and so every L⁻¹ row) is stale
+        cache[6][:] = False
+        cache[9][:] = False
     _CACHE[key] = cache
     return cache
 
@@ -128,6 +136,11 @@ class RNNSettings:
         sampling interval τ).
     max_substeps : maximum number of window halvings in real-time mode.
     init_y, init_z, init_z_box : initial multipliers (warm start).
+    reuse_factors : keep the Cholesky factor of P and the rows L⁻¹Gᵀ from one
+        call to the next while P and G stay bitwise equal. Off by default: in
+        the RHC loop P = W changes at every step (it depends on J(θ)), so this
+        only speeds up repeated solves of one QP, which would flatter the RNN
+        in a benchmark that times repeats of the same instance.
     """
 
     mode: str = "converged"
@@ -140,6 +153,7 @@ class RNNSettings:
     eta: float = 0.95
     window: float = 0.01
     max_substeps: int = 10
+    reuse_factors: bool = False
     init_y: np.ndarray | None = None
     init_z: np.ndarray | None = None
     init_z_box: np.ndarray | None = None
@@ -231,7 +245,7 @@ def _run_converged(
     direction = np.zeros(n + me + mi)
     tol = _tolerance(qp, st)
     zeros = (np.zeros(n), np.zeros(me), np.zeros(mi))
-    cache = _factor_cache(qp)
+    cache = _factor_cache(qp, st.reuse_factors)
     if st.time_limit is None:
         rnn_newton(
             qp.P, qp.q, qp.A, qp.b, qp.G, qp.h, x, lam, mu, *zeros,
@@ -274,7 +288,7 @@ def _run_realtime(
     iters = 0
     substeps = 0
     status = ST_CONVERGED
-    cache = _factor_cache(qp)
+    cache = _factor_cache(qp, st.reuse_factors)
     while t < st.window * (1.0 - 1e-12):
         dt = min(dt, st.window - t)
         e0 = error_function(qp, x, lam, mu, st.eta)
