@@ -72,10 +72,10 @@ PAPER_CONFIGS = ("reference", "rnn-realtime")
 #: infeasible steps, and experiment mid-path (its most constrained part).
 FULL = Plan(
     dumps=(
-        DumpPlan("fig1", every=1000, window="400-599"),
-        DumpPlan("fig8", every=1000, window="195-394"),
+        DumpPlan("fig1", every=1000, window="400-549"),
+        DumpPlan("fig8", every=1000, window="195-344"),
         DumpPlan("fig8-n5", every=1000, window="198-210", stop=2.2),
-        DumpPlan("experiment", every=100_000, window="5000-5199", stop=5.2),
+        DumpPlan("experiment", every=100_000, window="5000-5149", stop=5.15),
     ),
     loops=(
         (("fig1", "fig8"), ALL_CONFIGS),

@@ -250,6 +250,9 @@ def _child_solve(
         solution = solve(problem, initvals=initvals, verbose=False, **task.options)
         elapsed = time.perf_counter() - start
         if i == 0:
+            if elapsed > task.time_limit:  # already a failure: do not repeat it
+                outcome.runtimes.append(elapsed)
+                break
             continue  # warm-up call, not timed
         outcome.runtimes.append(elapsed)
         solver_time = info.solver_time(solution)

@@ -261,3 +261,15 @@ def join_duals(qp: DenseQP, z: np.ndarray | None, z_box: np.ndarray | None) -> n
         mu[k : k + nl] = -zb[qp.lb_idx]
         mu[k + nl :] = zb[qp.ub_idx]
     return np.maximum(mu, 0.0)
+
+
+def residuals(
+    qp: DenseQP, x: np.ndarray, lam: np.ndarray, z: np.ndarray
+) -> tuple[float, float, float]:
+    """Primal residual, dual residual and duality gap (SPEC section 6, ∞-norms)."""
+    prim = float(np.max(np.abs(qp.A @ x - qp.b), initial=0.0))
+    prim = max(prim, float(np.max(qp.G @ x - qp.h, initial=0.0)))
+    Px = qp.P @ x
+    dual = float(np.max(np.abs(Px + qp.q + qp.A.T @ lam + qp.G.T @ z), initial=0.0))
+    gap = abs(float(x @ Px + qp.q @ x + qp.b @ lam + qp.h @ z))
+    return prim, dual, gap

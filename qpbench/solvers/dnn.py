@@ -61,7 +61,7 @@ import qpsolvers
 import scipy.linalg as sla
 from scipy.integrate import solve_ivp
 
-from ._dense import DenseQP, join_duals, split_duals, to_dense
+from ._dense import DenseQP, join_duals, residuals, split_duals, to_dense
 from .certificates import infeasibility_status, primal_infeasible
 
 logger = logging.getLogger(__name__)
@@ -176,17 +176,6 @@ class DualNetwork:
         return gamma * J
 
 
-def _residuals(
-    qp: DenseQP, x: np.ndarray, lam: np.ndarray, z: np.ndarray
-) -> tuple[float, float, float]:
-    prim = float(np.max(np.abs(qp.A @ x - qp.b), initial=0.0))
-    prim = max(prim, float(np.max(qp.G @ x - qp.h, initial=0.0)))
-    Px = qp.P @ x
-    dual = float(np.max(np.abs(Px + qp.q + qp.A.T @ lam + qp.G.T @ z), initial=0.0))
-    gap = abs(float(x @ Px + qp.q @ x + qp.b @ lam + qp.h @ z))
-    return prim, dual, gap
-
-
 def _converged(
     qp: DenseQP, net: DualNetwork, z: np.ndarray, st: DNNSettings
 ) -> tuple[np.ndarray, str, int, float]:
@@ -208,7 +197,7 @@ def _converged(
             if not (np.all(np.isfinite(x)) and np.all(np.isfinite(z))):
                 status = "nonfinite"
                 break
-            if max(_residuals(qp, x, lam, z)) <= tol:
+            if max(residuals(qp, x, lam, z)) <= tol:
                 status = "solved"
                 break
             if deadline is not None and time.perf_counter() > deadline:
@@ -299,7 +288,7 @@ def dnn_solve_problem(
         prim = dual = gap = e_inf = math.inf
     else:
         z = np.maximum(z, 0.0)
-        prim, dual, gap = _residuals(qp, x, lam, z)
+        prim, dual, gap = residuals(qp, x, lam, z)
         e_inf = float(np.max(np.abs(net.field(z, 1.0)), initial=0.0))
         if status not in ("solved", "realtime"):
             direction = np.concatenate([x, lam, z])

@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 import qpsolvers
 
-from ._dense import DenseQP, join_duals, split_duals, to_dense
+from ._dense import DenseQP, join_duals, residuals, split_duals, to_dense
 from ._rnn_kernel import (
     INFO_SIZE,
     ST_CONVERGED,
@@ -326,17 +326,6 @@ def _run_realtime(
     return info, direction, t, substeps
 
 
-def _residuals(
-    qp: DenseQP, x: np.ndarray, lam: np.ndarray, z: np.ndarray
-) -> tuple[float, float, float]:
-    prim = float(np.max(np.abs(qp.A @ x - qp.b), initial=0.0))
-    prim = max(prim, float(np.max(qp.G @ x - qp.h, initial=0.0)))
-    Px = qp.P @ x
-    dual = float(np.max(np.abs(Px + qp.q + qp.A.T @ lam + qp.G.T @ z), initial=0.0))
-    gap = abs(float(x @ Px + qp.q @ x + qp.b @ lam + qp.h @ z))
-    return prim, dual, gap
-
-
 def rnn_solve_problem(
     problem: qpsolvers.Problem,
     initvals: np.ndarray | None = None,
@@ -405,7 +394,7 @@ def rnn_solve_problem(
             prim, dual, gap = info[4], info[5], info[6]
             sol.obj = float(info[10])
         else:
-            prim, dual, gap = _residuals(qp, x, lam, z)
+            prim, dual, gap = residuals(qp, x, lam, z)
             sol.obj = float(0.5 * x @ qp.P @ x + qp.q @ x)
         sol.x = x
         sol.y = lam
