@@ -151,3 +151,28 @@ def test_corrupted_member_is_rejected(dumped, tmp_path):
     bad.write_bytes(bytes(data))
     with pytest.raises(InstanceError, match="corrupt"):
         read_instance(bad)
+
+
+def test_interrupted_dump_keeps_its_files_and_an_index(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cmd = [sys.executable, "-m", "qpbench.cli", "dump", "experiment", "--out", str(tmp_path)]
+    proc = subprocess.Popen([*cmd, "--no-progress"], stderr=subprocess.PIPE, text=True)
+    folder = tmp_path / "experiment"
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(folder.glob("step_*.npz"))) < 50:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["complete"] is False
+    listed = {f["name"]: f["sha256"] for f in manifest["files"]}
+    assert len(listed) >= 50
+    for name, digest in listed.items():
+        assert sha256_file(folder / name) == digest
+        read_instance(folder / name)  # complete, valid files only
+    assert not list(folder.glob("*.tmp"))
