@@ -115,8 +115,10 @@ def _run_one(scenario_path: str, config_name: str, record_path: str, stop: float
     """Child process: run one loop, write its record and a metrics JSON beside it."""
     from .cli import register_solvers
     from .simulate import simulate
+    from .solvers import warm_up
 
     register_solvers()
+    warm_up()
     scenario = load_scenario(scenario_path)
     config = CONFIGS[config_name]
     # One untimed step first, so that JIT compilation and imports are not counted

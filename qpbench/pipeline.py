@@ -22,6 +22,7 @@ from .dump import dump_scenario, parse_step_filter
 from .errors import QPBenchError
 from .loop_solver import LoopSolver
 from .scenario import load_scenario
+from .solvers import warm_up
 from .store import MANIFEST
 
 logger = logging.getLogger(__name__)
@@ -141,6 +142,8 @@ def run_all(plan: Plan, out: Path, report_dir: Path, progress: bool = True) -> i
     """Run every stage; return the exit status (0, or the first stage's failure)."""
     timings: dict[str, float] = {}
     status = 0
+    timings["compile"] = warm_up()  # numba: ~20 s on a fresh install, then cached
+    print(f"[0/4] neural solvers compiled or loaded ({timings['compile']:.0f} s)")
 
     start = time.perf_counter()
     print("[1/4] dumping instances")

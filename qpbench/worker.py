@@ -295,6 +295,12 @@ def _child_main(conn: Connection) -> None:
     register_qpbench_solvers()
     import qpsolvers
 
+    try:  # compile rnn/dnn now, inside the startup limit, not in a timed call
+        from qpbench.solvers import warm_up
+
+        warm_up()
+    except ImportError:
+        pass
     conn.send(("ready", list(qpsolvers.available_solvers)))
     state: dict[str, Any] = {}  # the current instance
     functions: dict[str, Callable[..., Any]] = {}  # resolved solve functions

@@ -41,3 +41,38 @@ def register_solvers() -> list[str]:
                 registry.append(name)
     logger.debug("registered %s with qpsolvers", sorted(SOLVERS))
     return list(SOLVERS)
+
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) every kernel of ``rnn`` and ``dnn``.
+
+    The first call in a fresh environment compiles for about 20 s; later
+    processes load the cache in about 1 s. Call this before anything timed, so
+    that compilation is never counted as, or cut short as, a solve.
+
+    Returns
+    -------
+    :
+        Seconds spent [s].
+    """
+    import time
+
+    import numpy as np
+
+    start = time.perf_counter()
+    problem = qpsolvers.Problem(
+        P=np.array([[2.0, 0.5], [0.5, 1.0]]),
+        q=np.array([1.0, -1.0]),
+        G=np.array([[1.0, 1.0], [-1.0, 0.0]]),
+        h=np.array([1.0, 0.5]),
+        A=np.array([[1.0, -1.0]]),
+        b=np.array([0.2]),
+        lb=np.array([-1.0, -1.0]),
+        ub=np.array([1.0, 1.0]),
+    )
+    for func in SOLVERS.values():
+        for settings in ({}, {"mode": "realtime"}, {"time_limit": 10.0}):
+            func(problem, **settings)
+    seconds = time.perf_counter() - start
+    logger.debug("rnn/dnn warm-up took %.1f s", seconds)
+    return seconds
