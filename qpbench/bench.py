@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import time
 import warnings
 from collections.abc import Callable
@@ -28,7 +29,9 @@ from typing import Any
 import numpy as np
 import qpsolvers
 
+from .errors import InstanceError, QPBenchError
 from .solvers import register_solvers
+from .store import read_instance
 
 logger = logging.getLogger(__name__)
 
@@ -54,7 +57,13 @@ def load_family(directory: Path, limit: int | None) -> list[qpsolvers.Problem]:
     paths = sorted(directory.glob("step_*.npz"))
     if limit is not None:
         paths = paths[:limit]
-    return [qpsolvers.Problem.load(str(p)) for p in paths]
+    problems = []
+    for path in paths:
+        try:
+            problems.append(read_instance(path).problem)
+        except InstanceError as exc:
+            print(f"qpbench bench: skipped {exc}", file=sys.stderr)
+    return problems
 
 
 def _success(sol: qpsolvers.Solution, eps: float) -> bool:
@@ -165,13 +174,12 @@ def main(argv: list[str] | None = None) -> int:
     known = set(qpsolvers.available_solvers) | {"rnn-x"}
     missing = [s for s in solvers if s not in known]
     if missing:
-        print(f"unknown solvers {missing}; available: {sorted(known)}")
-        return 2
+        raise QPBenchError(f"bench: unknown solvers {missing}; available: {sorted(known)}")
     status = 0
     for directory in args.dirs:
         problems = load_family(directory, args.limit)
         if not problems:
-            print(f"{directory}: no step_*.npz files")
+            print(f"qpbench bench: {directory}: no valid step_*.npz files", file=sys.stderr)
             status = 2
             continue
         pb = problems[0]

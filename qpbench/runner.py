@@ -38,12 +38,12 @@ from collections import Counter
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
 from qpbench import instances, kkt, reference_cache
-from qpbench.errors import InstanceError
+from qpbench.errors import InstanceError, QPBenchError
 from qpbench.results import ResultsStore
 from qpbench.solver_settings import LEVELS, SOLVERS, SolverInfo, custom_solver_info
 from qpbench.worker import (
@@ -184,8 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="qpbench solve",
         description="Benchmark QP solvers on dumped RHC instances.",
         epilog=(
-            "exit status: 0 ok; 1 nothing to run; 2 bad arguments or invalid "
-            "instance files skipped; 130 interrupted"
+            "exit status: 0 ok; 1 no requested solver installed; 2 bad arguments, "
+            "no instance files, or invalid instance files skipped; 130 interrupted"
         ),
     )
     add_arguments(parser)
@@ -206,10 +206,10 @@ def resolve_solvers(
             try:
                 _load_function(target)
             except (ImportError, AttributeError, OSError, SyntaxError) as exc:
-                parser.error(f"cannot load solver {spec!r}: {exc}")
+                _bad_usage(f"cannot load solver {spec!r}: {exc}")
             choices.append(SolverChoice(name, spec, custom_solver_info(name)))
         elif name not in SOLVERS:
-            parser.error(f"unknown solver {name!r} (known: {', '.join(SOLVERS)})")
+            _bad_usage(f"unknown solver {name!r} (known: {', '.join(SOLVERS)})")
         elif name not in qpsolvers.available_solvers:
             summary.skipped_solvers.append((name, "not installed"))
         else:
@@ -346,14 +346,14 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     starts = _split_list(args.start)
     for level in levels:
         if level not in LEVELS:
-            parser.error(f"unknown settings level {level!r} (known: {', '.join(LEVELS)})")
+            _bad_usage(f"unknown settings level {level!r} (known: {', '.join(LEVELS)})")
     for start in starts:
         if start not in ("cold", "warm"):
-            parser.error(f"unknown start {start!r} (known: cold, warm)")
+            _bad_usage(f"unknown start {start!r} (known: cold, warm)")
     if args.repeats < 1:
-        parser.error("--repeats must be at least 1")
+        _bad_usage("--repeats must be at least 1")
     if not args.time_limit > 0:
-        parser.error("--time-limit must be positive")
+        _bad_usage("--time-limit must be positive")
     solvers = resolve_solvers(args.solvers, parser, summary)
     for name, reason in summary.skipped_solvers:
         print(f"qpbench solve: skipping solver {name}: {reason}", file=sys.stderr)
@@ -366,7 +366,6 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     seen: set[str] = set()
     for d in args.dirs:
         if not Path(d).is_dir():
-            print(f"qpbench solve: {d}: not a directory", file=sys.stderr)
             summary.invalid.append((str(d), "not a directory"))
             continue
         found = instances.discover(d)
@@ -379,10 +378,8 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             seen.add(r.name)
             refs.append(r)
     if not refs:
-        for path, reason in summary.invalid:
-            print(f"qpbench solve: skipped {path}: {reason}", file=sys.stderr)
-        print("qpbench solve: no instance files found", file=sys.stderr)
-        return EXIT_NOTHING
+        reasons = "; ".join(f"{path}: {reason}" for path, reason in summary.invalid)
+        raise QPBenchError(f"solve: no instance files found ({reasons or 'empty'})")
 
     out: Path = args.out
     store = ResultsStore(out)
@@ -486,6 +483,11 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 def _raise_interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
+
+
+def _bad_usage(message: str) -> NoReturn:
+    """A bad command-line value: one line and exit status 2 (through the CLI)."""
+    raise QPBenchError(f"solve: {message}")
 
 
 def main(argv: list[str] | None = None) -> int:

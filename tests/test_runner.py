@@ -19,6 +19,7 @@ import pytest
 import qpsolvers
 
 from qpbench import instances, kkt, reference_cache, runner
+from qpbench.errors import QPBenchError
 from qpbench.results import (
     JOURNAL_FILE,
     SPEC_COLUMNS,
@@ -191,9 +192,8 @@ def test_missing_solver_is_a_notice(
     assert code == 0 and "1 new rows" in stdout
     assert stderr.count("\n") == 1
     assert "skipping solver daqp: not installed" in stderr
-    with pytest.raises(SystemExit) as exc:
+    with pytest.raises(QPBenchError, match="unknown solver 'nosuchsolver'"):
         runner.main([str(dump), "--solvers", "nosuchsolver"])
-    assert exc.value.code == 2
 
 
 def test_crash_timeout_error_isolated(
