@@ -6,7 +6,7 @@ Run qpbenchmark's own benchmark on a qpbench dump directory::
     QPBENCH_DUMP_DIR=dumps qpbenchmark problems/qpbench_rhc.py list_problems
 
 or ``python problems/qpbench_rhc.py run`` (results then go to
-``problems/results/qpbench_rhc.parquet``). The dump directory is
+``results/qpbench_rhc.parquet`` under the current folder). The dump directory is
 ``$QPBENCH_DUMP_DIR`` if set, else ``dumps/`` in the current directory (the
 default of ``qpbench dump --out``). ``$QPBENCH_SCENARIOS`` (comma-separated)
 restricts the scenarios and ``$QPBENCH_MAX_STEPS`` the steps per scenario.
@@ -112,7 +112,6 @@ class QpbenchRhc(qpbenchmark.TestSet):
 
 
 if __name__ == "__main__":
-    here = Path(__file__).resolve().parent
-    main(
-        test_set_path=here / "qpbench_rhc.py", results_path=here / "results" / "qpbench_rhc.parquet"
-    )
+    results = Path.cwd() / "results"
+    results.mkdir(parents=True, exist_ok=True)
+    main(test_set_path=Path(__file__).resolve(), results_path=results / "qpbench_rhc.parquet")
