@@ -2,8 +2,13 @@
 
 Run qpbenchmark's own benchmark on a qpbench dump directory::
 
-    QPBENCH_DUMP_DIR=dumps qpbenchmark problems/qpbench_rhc.py run
-    QPBENCH_DUMP_DIR=dumps qpbenchmark problems/qpbench_rhc.py list_problems
+    mkdir -p results
+    QPBENCH_DUMP_DIR=results/dumps qpbenchmark --results-path results/qpbenchmark.csv \
+        problems/qpbench_rhc.py run --author NAME
+    QPBENCH_DUMP_DIR=results/dumps qpbenchmark problems/qpbench_rhc.py list_problems
+
+(without ``--results-path`` qpbenchmark has nowhere to save; without ``--author`` its
+report asks for a name on standard input).
 
 or ``python problems/qpbench_rhc.py run`` (results then go to
 ``results/qpbench_rhc.parquet`` under the current folder). The dump directory is
