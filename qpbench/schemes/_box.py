@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -71,3 +72,27 @@ def limits_from_metadata(meta: Mapping[str, np.ndarray]) -> JointLimits:
 def scalar(meta: Mapping[str, np.ndarray], key: str) -> float:
     """A scalar metadata entry as a float."""
     return float(np.asarray(meta[key]))
+
+
+class SchemeSettingsIO:
+    """Metadata round trip shared by the MAN and MVN settings dataclasses.
+
+    A subclass is a dataclass with fields ``tau`` [s], ``limits`` and one field per
+    entry of its ``PARAMETERS`` table (name -> (default, check)).
+    """
+
+    PARAMETERS: ClassVar[Mapping[str, tuple[float, Any]]] = {}
+
+    @classmethod
+    def from_metadata(cls, meta: Mapping[str, np.ndarray]) -> Any:
+        """Settings stored in an instance file's metadata."""
+        values = {key: scalar(meta, key) for key in cls.PARAMETERS}
+        return cls(tau=scalar(meta, "tau"), limits=limits_from_metadata(meta), **values)
+
+    def metadata(self) -> dict[str, np.ndarray]:
+        """Metadata entries of these settings."""
+        meta: dict[str, np.ndarray] = {"tau": np.float64(self.tau)}  # type: ignore[attr-defined]
+        for key in self.PARAMETERS:
+            meta[key] = np.float64(getattr(self, key))
+        meta.update(limits_metadata(self.limits))  # type: ignore[attr-defined]
+        return meta

@@ -50,14 +50,14 @@ from __future__ import annotations
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from qpsolvers import Problem
 
 from ..robot import PANDA, JointLimits, Robot
-from ._box import box_problem, limits_from_metadata, limits_metadata, scalar, soft_relaxation
+from ._box import SchemeSettingsIO, box_problem, soft_relaxation
 from .kinematics import jdot_qdot
 from .params import MAN_PARAMETERS
 
@@ -71,7 +71,7 @@ Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class MANSettings:
+class MANSettings(SchemeSettingsIO):
     """Parameters of the MAN scheme (15).
 
     Attributes
@@ -91,6 +91,8 @@ class MANSettings:
     limits
         Joint limits.
     """
+
+    PARAMETERS: ClassVar[Mapping[str, tuple[float, Any]]] = MAN_PARAMETERS
 
     tau: float
     alpha_v: float
@@ -115,20 +117,6 @@ class MANSettings:
                 settings.tau * settings.kappa_p,
             )
         return settings
-
-    @classmethod
-    def from_metadata(cls, meta: Mapping[str, np.ndarray]) -> MANSettings:
-        """Settings stored in an instance file's metadata."""
-        values = {key: scalar(meta, key) for key in MAN_PARAMETERS}
-        return cls(tau=scalar(meta, "tau"), limits=limits_from_metadata(meta), **values)
-
-    def metadata(self) -> dict[str, np.ndarray]:
-        """Metadata entries of these settings."""
-        meta: dict[str, np.ndarray] = {"tau": np.float64(self.tau)}
-        for key in MAN_PARAMETERS:
-            meta[key] = np.float64(getattr(self, key))
-        meta.update(limits_metadata(self.limits))
-        return meta
 
 
 def velocity_bounds(theta: ArrayLike, settings: MANSettings) -> tuple[Array, Array]:

@@ -34,14 +34,14 @@ from __future__ import annotations
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from qpsolvers import Problem
 
 from ..robot import PANDA, JointLimits, Robot
-from ._box import box_problem, limits_from_metadata, limits_metadata, scalar, soft_relaxation
+from ._box import SchemeSettingsIO, box_problem, soft_relaxation
 from .params import MVN_PARAMETERS
 
 if TYPE_CHECKING:
@@ -54,7 +54,7 @@ Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class MVNSettings:
+class MVNSettings(SchemeSettingsIO):
     """Parameters of the MVN scheme (16).
 
     Attributes
@@ -66,6 +66,8 @@ class MVNSettings:
     limits
         Joint limits (the acceleration limits are not used).
     """
+
+    PARAMETERS: ClassVar[Mapping[str, tuple[float, Any]]] = MVN_PARAMETERS
 
     tau: float
     k_theta: float
@@ -86,20 +88,6 @@ class MVNSettings:
                 settings.tau * settings.k_theta,
             )
         return settings
-
-    @classmethod
-    def from_metadata(cls, meta: Mapping[str, np.ndarray]) -> MVNSettings:
-        """Settings stored in an instance file's metadata."""
-        values = {key: scalar(meta, key) for key in MVN_PARAMETERS}
-        return cls(tau=scalar(meta, "tau"), limits=limits_from_metadata(meta), **values)
-
-    def metadata(self) -> dict[str, np.ndarray]:
-        """Metadata entries of these settings."""
-        meta: dict[str, np.ndarray] = {"tau": np.float64(self.tau)}
-        for key in MVN_PARAMETERS:
-            meta[key] = np.float64(getattr(self, key))
-        meta.update(limits_metadata(self.limits))
-        return meta
 
 
 def velocity_bounds(theta: ArrayLike, settings: MVNSettings) -> tuple[Array, Array]:
