@@ -84,6 +84,14 @@ class SchemeSettingsIO:
     PARAMETERS: ClassVar[Mapping[str, tuple[float, Any]]] = {}
 
     @classmethod
+    def from_params(cls, tau: float, params: Mapping[str, float], limits: JointLimits) -> Any:
+        """Settings from a scenario's scheme table (missing fields: their defaults)."""
+        values = {
+            key: float(params.get(key, default)) for key, (default, _) in cls.PARAMETERS.items()
+        }
+        return cls(tau=float(tau), limits=limits, **values)
+
+    @classmethod
     def from_metadata(cls, meta: Mapping[str, np.ndarray]) -> Any:
         """Settings stored in an instance file's metadata."""
         values = {key: scalar(meta, key) for key in cls.PARAMETERS}

@@ -102,21 +102,12 @@ class MANSettings(SchemeSettingsIO):
     rho: float
     limits: JointLimits
 
-    @classmethod
-    def from_params(
-        cls, tau: float, params: Mapping[str, float], limits: JointLimits
-    ) -> MANSettings:
-        """Settings from a scenario's ``[man]`` table (missing fields: defaults)."""
-        values = {
-            key: float(params.get(key, default)) for key, (default, _) in MAN_PARAMETERS.items()
-        }
-        settings = cls(tau=float(tau), limits=limits, **values)
-        if settings.tau * settings.kappa_p > 1:
+    def __post_init__(self) -> None:
+        if self.tau * self.kappa_p > 1:
             logger.warning(
                 "MAN: tau*kappa_p = %.3g > 1, the angle bound is no longer kept in one step",
-                settings.tau * settings.kappa_p,
+                self.tau * self.kappa_p,
             )
-        return settings
 
 
 def velocity_bounds(theta: ArrayLike, settings: MANSettings) -> tuple[Array, Array]:

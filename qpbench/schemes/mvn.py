@@ -73,21 +73,12 @@ class MVNSettings(SchemeSettingsIO):
     k_theta: float
     limits: JointLimits
 
-    @classmethod
-    def from_params(
-        cls, tau: float, params: Mapping[str, float], limits: JointLimits
-    ) -> MVNSettings:
-        """Settings from a scenario's ``[mvn]`` table (missing fields: defaults)."""
-        values = {
-            key: float(params.get(key, default)) for key, (default, _) in MVN_PARAMETERS.items()
-        }
-        settings = cls(tau=float(tau), limits=limits, **values)
-        if settings.tau * settings.k_theta > 1:
+    def __post_init__(self) -> None:
+        if self.tau * self.k_theta > 1:
             logger.warning(
                 "MVN: tau*k_theta = %.3g > 1, the angle bound is no longer kept in one step",
-                settings.tau * settings.k_theta,
+                self.tau * self.k_theta,
             )
-        return settings
 
 
 def velocity_bounds(theta: ArrayLike, settings: MVNSettings) -> tuple[Array, Array]:
