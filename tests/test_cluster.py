@@ -470,7 +470,7 @@ def test_warm_rows_as_chains_give_the_serial_rows(
 def test_hot_rows_with_a_cluster_give_the_serial_rows(
     tmp_path: Path, local_cluster: dask_cluster.Cluster
 ) -> None:
-    """Hot chains run in the client after the cluster's cold and warm rows."""
+    """Each hot chain is one task on the cluster, after its scenario's references."""
     kw = {"solvers": ("osqp",), "starts": ("cold", "warm", "hot"), "max_steps": FIRST_STEP + 5}
     serial = run_solve(_config(tmp_path / "serial", **kw))
     on_cluster = run_solve(_config(tmp_path / "cluster", cluster=local_cluster.address, **kw))
@@ -479,3 +479,43 @@ def test_hot_rows_with_a_cluster_give_the_serial_rows(
     assert sorted(set(rows.start)) == ["cold", "hot", "warm"]
     assert len(rows) == 5 * 3
     pd.testing.assert_frame_equal(rows, _rows(tmp_path / "serial"))
+    keys = _journal_keys(tmp_path / "cluster")
+    assert len(keys) == len(set(keys))
+
+
+def _hot_rows(out: Path) -> pd.DataFrame:
+    df = load_results(out)
+    df = df[df.start == "hot"]
+    cols = [*KEY, "status", "warm_started", "session_reopens"]
+    return df[cols].sort_values(list(KEY)).reset_index(drop=True)
+
+
+@pytest.mark.slow
+def test_hot_only_resumed_on_the_cluster_gives_the_serial_rows(
+    tmp_path: Path, local_cluster: dask_cluster.Cluster
+) -> None:
+    """Hot rows alone (the references come from row-less batch tasks), resumed.
+
+    The first steps of each chain are solved in one process; the cluster then
+    finishes the chains, warm-started from the stored solutions with one
+    reopening, as a serial rerun does.
+    """
+    kw = {"solvers": ("osqp", "daqp"), "starts": ("hot",)}
+    full = run_solve(_config(tmp_path / "serial", max_steps=FIRST_STEP + 6, **kw))
+    assert full.exit_status == 0
+    partial = tmp_path / "partial"
+    assert run_solve(_config(partial, max_steps=FIRST_STEP + 3, **kw)).exit_status == 0
+    serial_rerun = tmp_path / "serial-rerun"
+    shutil.copytree(partial, serial_rerun)
+    resumed = run_solve(
+        _config(partial, max_steps=FIRST_STEP + 6, cluster=local_cluster.address, **kw)
+    )
+    assert resumed.exit_status == 0
+    assert sum(resumed.new_rows.values()) == 2 * 3
+    assert run_solve(_config(serial_rerun, max_steps=FIRST_STEP + 6, **kw)).exit_status == 0
+    rows = _hot_rows(partial)
+    assert len(rows) == 2 * 6
+    pd.testing.assert_frame_equal(rows, _hot_rows(serial_rerun))
+    assert set(rows.session_reopens) == {0, 1}
+    keys = _journal_keys(partial)
+    assert len(keys) == len(set(keys))

@@ -1,6 +1,6 @@
 """``qpbench solve --cluster``: the rows of a run as Dask tasks; only the client writes.
 
-Units of work (all of them :func:`solve_batch` tasks):
+Units of work (:func:`solve_batch` tasks, except the hot chains):
 
 - **batch**: the rows of a few consecutive instance files of one scenario,
   instance by instance as in a serial run (the reference, the cold rows, then
@@ -13,9 +13,10 @@ Units of work (all of them :func:`solve_batch` tasks):
   start modes in :data:`CHAIN_STARTS`; submitted once the scenario's batches
   are in, longest first.
 
-The ``hot`` rows (one solver session carried along each chain) run after the
-cluster's rows, in the client process, exactly as in a serial run: they are not
-distributed yet.
+- **hot**: the ``hot`` rows of one (scenario, solver, level), in step order,
+  through one solver session (:func:`solve_hot_chain`, the loop of a serial
+  run); submitted once the references of the scenario's instances are in,
+  longest first.
 
 Inside a task every solve runs, as in a serial run, in the
 :class:`~qpbench.bench.worker.Worker` subprocess with its time limit, so a
@@ -44,7 +45,7 @@ import math
 import threading
 import time
 from collections import OrderedDict, defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -54,6 +55,8 @@ from qpbench.bench.initvals import dual_options
 from qpbench.bench.results import KEY, ResultsStore
 from qpbench.bench.runner import (
     CONSOLIDATE_EVERY,
+    HotChains,
+    HotResume,
     Previous,
     RunSummary,
     SolveConfig,
@@ -63,14 +66,14 @@ from qpbench.bench.runner import (
     _Instance,
     _make_row,
     _open,
-    _reference,
     _reopens_from_store,
     _vector,
-    run_hot_chains,
+    run_hot_chain,
 )
 from qpbench.bench.worker import SolveOutcome, SolveTask, TaskError, Worker, WorkerDiedError
 from qpbench.errors import InstanceError, QPBenchError
 from qpbench.instances import discovery
+from qpbench.instances.load import InstanceCache
 from qpbench.solvers import kkt
 from qpbench.solvers.settings import LEVELS
 
@@ -296,6 +299,54 @@ def solve_batch(
     return results
 
 
+def solve_hot_chain(
+    solver: SolverChoice,
+    level: str,
+    refs: Sequence[discovery.InstanceRef],
+    all_steps: list[int],
+    resume: HotResume,
+    references: dict[str, reference_cache.CachedReference],
+    settings: TaskSettings,
+    config: SolveConfig,
+) -> list[InstanceResult]:
+    """Dask task: the ``hot`` rows of one chain, as a serial run makes them.
+
+    ``refs`` are the chain's instances with a missing hot row, ``all_steps`` every
+    step of the chain in the run (stored ones included), ``resume`` the stored
+    solutions and reopenings of the chain (:data:`~qpbench.bench.runner.HotResume`).
+    The rows come back grouped by instance, with the references computed here.
+    """
+    worker = _worker()
+    t0 = time.perf_counter()
+    opened: dict[str, tuple[_Instance, reference_cache.CachedReference]] = {}
+    results: dict[str, InstanceResult] = {}
+    invalid_steps: set[int] = set()
+    for ref in sorted(refs, key=lambda r: r.step):
+        try:
+            inst, problem = _open_cached(ref)
+        except InstanceError as exc:
+            results[ref.name] = InstanceResult(ref.name, invalid=exc.reason)
+            invalid_steps.add(int(ref.step))
+            continue
+        reference, new = _task_reference(worker, inst, problem, settings, references.get(ref.name))
+        opened[ref.name] = (inst, reference)
+        results[ref.name] = InstanceResult(ref.name, "", inst.sha256, reference, new, [])
+
+    def emit(row: dict[str, Any]) -> None:
+        rows = results[row["instance"]].rows
+        assert rows is not None
+        rows.append(row)
+
+    steps = [s for s in all_steps if s not in invalid_steps]  # as a serial run skips them
+    run_hot_chain(
+        worker, config, solver, level, list(refs), opened, steps, resume, emit, InstanceCache()
+    )
+    seconds = (time.perf_counter() - t0) / max(1, len(results))
+    for res in results.values():
+        res.seconds = seconds
+    return list(results.values())
+
+
 def _lost_rows(
     refs: Sequence[discovery.InstanceRef],
     items: Sequence[Sequence[Item]],
@@ -333,34 +384,6 @@ def _lost_rows(
     return results
 
 
-def _hot_chains_here(
-    config: SolveConfig,
-    plan: list[tuple[discovery.InstanceRef, list[Item]]],
-    store: ResultsStore,
-    summary: RunSummary,
-    hot: Mapping[Any, Any],
-    references: dict[str, reference_cache.CachedReference],
-    bar: Any,
-) -> None:
-    """The ``hot`` chains, in this process, as :func:`~qpbench.bench.runner.run_solve` runs them."""
-    resume_hot = _initvals_from_store(store, "hot") if store.n_existing else {}
-    stored_reopens = _reopens_from_store(store) if store.n_existing else {}
-    with Worker() as worker:
-        opened: dict[str, tuple[_Instance, reference_cache.CachedReference]] = {}
-        for r, _ in plan:
-            try:
-                inst, problem = _open(r, {})
-            except InstanceError:
-                continue  # named once already by the task that read it
-            ref = references.get(r.name) or _reference(
-                worker, inst, problem, config.out, config.reference_time_limit
-            )
-            opened[r.name] = (inst, ref)
-        run_hot_chains(
-            worker, config, store, summary, hot, opened, (resume_hot, stored_reopens), bar
-        )
-
-
 def _batches(refs: list[discovery.InstanceRef], n_workers: int) -> list[list[int]]:
     """Indices of ``refs`` in consecutive batches (enough of them for every worker)."""
     size = max(1, min(MAX_BATCH, math.ceil(len(refs) / (BATCHES_PER_WORKER * max(1, n_workers)))))
@@ -391,7 +414,7 @@ def solve_on_cluster(
     store: ResultsStore,
     summary: RunSummary,
     started: float,
-    hot: Mapping[Any, Any] | None = None,
+    hot: HotChains | None = None,
 ) -> RunSummary:
     """Run ``plan`` (from :func:`~qpbench.bench.runner.run_solve`) on ``config.cluster``.
 
@@ -409,8 +432,8 @@ def solve_on_cluster(
         :func:`time.perf_counter` at the start of the run [s].
     hot
         The run's ``hot`` chains, ``(chain, solver, level) -> (solver, refs)``: each
-        carries one solver session from step to step, so they run after the
-        cluster's rows, here in the client, as a serial run runs them.
+        carries one solver session from step to step, so each is one task,
+        submitted once the references of its scenario are in.
 
     Raises
     ------
@@ -432,7 +455,15 @@ def solve_on_cluster(
         str(config.out), config.repeats, config.time_limit, config.reference_time_limit
     )
     n_rows = sum(len(todo) for _, todo in plan)
-    n_hot = sum(len(chain_refs) for _, chain_refs in (hot or {}).values())
+    hot = hot or {}
+    n_hot = sum(len(chain_refs) for _, chain_refs in hot.values())
+    # instances whose reference a hot chain needs, and every step of each chain
+    hot_names = {r.name for _, chain_refs in hot.values() for r in chain_refs}
+    hot_steps: dict[str, list[int]] = defaultdict(list)
+    for ref, _ in plan:
+        hot_steps[_chain(ref.scenario, ref.name)].append(int(ref.step))
+    resume_hot = _initvals_from_store(store, "hot") if store.n_existing and hot else {}
+    stored_reopens = _reopens_from_store(store) if store.n_existing and hot else {}
     resume_x = _initvals_from_store(store) if store.n_existing else {}
     by_scenario: dict[str, list[tuple[discovery.InstanceRef, list[Item]]]] = defaultdict(list)
     chains: dict[tuple[str, str, str, str], list[discovery.InstanceRef]] = defaultdict(list)
@@ -452,7 +483,7 @@ def solve_on_cluster(
     invalid: set[str] = set()
     last_consolidation = time.monotonic()
     consolidate_every = CONSOLIDATE_EVERY
-    costs: dict[str, list[float]] = {"batch": [], "warm": [], "chain": []}
+    costs: dict[str, list[float]] = {"batch": [], "warm": [], "chain": [], "hot": []}
     cold_cost: dict[tuple[str, str, str], float] = {}  # solver-call seconds per chain key
     client_seconds = 0.0
 
@@ -505,6 +536,7 @@ def solve_on_cluster(
                     b
                     for b, batch in enumerate(own)
                     if any(w[2] == "cold" for todo in batch.main for w in todo)
+                    or any(r.name in hot_names for r in batch.refs)
                 }
                 for batch in own:
                     batch.needs &= cold_pending[scenario]
@@ -517,9 +549,16 @@ def solve_on_cluster(
                 all_todo: list[list[Item]],
                 priority: int = 0,
             ) -> None:
-                """One task for the non-empty rows of ``all_todo``, with what they need."""
-                refs = [r for r, t in zip(all_refs, all_todo, strict=True) if t]
-                todo = [t for t in all_todo if t]
+                """One task for the non-empty rows of ``all_todo``, with what they need.
+
+                A batch also takes the instances whose reference a hot chain needs.
+                """
+                keep = [
+                    bool(t) or (kind == "batch" and r.name in hot_names)
+                    for r, t in zip(all_refs, all_todo, strict=True)
+                ]
+                refs = [r for r, k in zip(all_refs, keep, strict=True) if k]
+                todo = [t for t, k in zip(all_todo, keep, strict=True) if k]
                 if not todo:
                     return
                 init: dict[InitKey, Previous] = {}
@@ -560,12 +599,41 @@ def solve_on_cluster(
                     todo = [[chain_items[key]] for _ in refs]
                     submit("chain", scenario, -1, refs, todo, priority=2 + len(mine) - rank)
 
+            def submit_hot(scenario: str) -> None:
+                # Longest first: a chain runs in step order on one worker.
+                mine = [key for key in hot if key[0] == scenario]
+                mine.sort(key=lambda key: -len(hot[key][1]) * (1 + cold_cost.get(key, 0.0)))
+                for rank, key in enumerate(mine):
+                    solver, chain_refs = hot[key]
+                    refs = sorted(chain_refs, key=lambda r: r.step)
+                    level = key[2]
+                    todo = [[(solver, level, "hot")] for _ in refs]
+                    resume: HotResume = (
+                        {k: v for k, v in resume_hot.items() if k[:3] == key},
+                        {k: v for k, v in stored_reopens.items() if k == key},
+                    )
+                    known = {r.name: references[r.name] for r in refs if r.name in references}
+                    queue.submit(
+                        ("hot", scenario, -1, refs, todo),
+                        solve_hot_chain,
+                        solver,
+                        level,
+                        refs,
+                        sorted(hot_steps[scenario]),
+                        resume,
+                        known,
+                        settings,
+                        config,
+                        priority=2 + len(mine) - rank,
+                    )
+
             for scenario in scenarios:
                 for b, batch in enumerate(batches[scenario]):
                     submit("batch", scenario, b, batch.refs, batch.main)
                 submit_ready_warm(scenario)
                 if not cold_pending[scenario]:
                     submit_chains(scenario)
+                    submit_hot(scenario)
 
             for done in queue:
                 t_client = time.perf_counter()
@@ -617,14 +685,13 @@ def solve_on_cluster(
                     submit_ready_warm(scenario)
                     if not cold_pending[scenario]:
                         submit_chains(scenario)
+                        submit_hot(scenario)
                 if time.monotonic() - last_consolidation > consolidate_every:
                     t0 = time.monotonic()
                     store.consolidate()
                     last_consolidation = time.monotonic()
                     consolidate_every = max(CONSOLIDATE_EVERY, 20 * (last_consolidation - t0))
                 client_seconds += time.perf_counter() - t_client
-        if hot:
-            _hot_chains_here(config, plan, store, summary, hot, references, bar)
     except KeyboardInterrupt:
         summary.interrupted = True
     finally:

@@ -2,7 +2,7 @@
 
 One row per (instance, solver, settings, start). Rows are appended, as they
 finish, to ``RESULTS/journal.jsonl`` (one JSON object a line, flushed after
-each row), and consolidated from time to time and at the end into
+each row; :func:`journal_line`), and consolidated from time to time and at the end into
 ``RESULTS/results.parquet``, written to a temporary file and renamed, so the
 Parquet file is always complete. A SIGKILL at any point leaves every finished
 row either in the Parquet file or in the journal; :func:`load_results` reads
@@ -53,6 +53,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -132,6 +133,45 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def _finite(value: Any) -> bool:
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, np.ndarray) and value.dtype.kind == "f":
+        return bool(np.isfinite(value).all())
+    if isinstance(value, np.floating):
+        return bool(np.isfinite(value))
+    return True
+
+
+def journal_line(row: dict[str, Any]) -> str:
+    """One journal line for ``row`` (a scalar NaN becomes null).
+
+    Rows whose numbers are all finite (nearly all of them) are written by orjson,
+    about ten times faster than :mod:`json`; a row holding inf, or NaN inside a
+    vector, goes through :mod:`json`, which writes ``Infinity``/``NaN`` so that
+    they read back as they were.
+    """
+    record = {
+        k: None if isinstance(v, float | np.floating) and math.isnan(v) else v
+        for k, v in row.items()
+    }
+    if all(_finite(v) for v in record.values()):
+        try:
+            return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY).decode() + "\n"
+        except orjson.JSONEncodeError:  # e.g. a non-contiguous array: json takes it
+            pass
+    record = {k: _jsonable(v) for k, v in record.items()}
+    return json.dumps(record, allow_nan=True) + "\n"
+
+
+def _parse_line(line: str) -> Any:
+    """A journal line as written by :func:`journal_line` (orjson, else :mod:`json`)."""
+    try:
+        return orjson.loads(line)
+    except orjson.JSONDecodeError:  # Infinity or NaN, which only json reads
+        return json.loads(line)
+
+
 def _empty_table() -> pa.Table:
     return SCHEMA.empty_table()
 
@@ -195,7 +235,7 @@ def read_journal(path: Path) -> list[dict[str, Any]]:
                 logger.warning("%s:%d: truncated last line ignored", path, lineno)
                 break
             try:
-                row = json.loads(line)
+                row = _parse_line(line)
             except ValueError:
                 logger.warning("%s:%d: corrupt line ignored", path, lineno)
                 continue
@@ -351,12 +391,8 @@ class ResultsStore:
         unknown = set(row) - set(SCHEMA.names)
         if unknown:
             raise ValueError(f"unknown result columns {sorted(unknown)}")
-        record = {k: _jsonable(v) for k, v in row.items()}
-        for k, v in record.items():
-            if isinstance(v, float) and math.isnan(v):
-                record[k] = None
         try:
-            self._journal.write(json.dumps(record, allow_nan=True) + "\n")
+            self._journal.write(journal_line(row))
             self._journal.flush()
         except OSError as exc:  # a full disk: name the file
             raise with_filename(exc, self.journal_path) from None

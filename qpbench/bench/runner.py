@@ -46,7 +46,7 @@ import logging
 import math
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -276,6 +276,11 @@ class _Instance:
 
 #: A previous step's solution: x, y, z, z_box (qpsolvers conventions).
 Previous = tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None, np.ndarray | None]
+#: The ``hot`` chains of a run: (chain, solver, level) -> (solver, instance files).
+HotChains = dict[tuple[str, str, str], tuple[SolverChoice, list[discovery.InstanceRef]]]
+#: What a resumed hot chain starts from: stored solutions, keyed (chain, solver,
+#: level, step), and the stored ``session_reopens`` per (chain, solver, level).
+HotResume = tuple[dict[tuple[str, str, str, int], Previous], dict[tuple[str, str, str], int]]
 
 
 def _wanted_keys(
@@ -482,7 +487,7 @@ def run_solve(config: SolveConfig) -> RunSummary:
     store = ResultsStore(out)
     plan: list[tuple[discovery.InstanceRef, list[tuple[SolverChoice, str, str]]]] = []
     # hot rows to run, per chain (scenario or its sparse form, solver, level), in step order
-    chains: dict[tuple[str, str, str], tuple[SolverChoice, list[discovery.InstanceRef]]] = {}
+    chains: HotChains = {}
     for r in sorted(refs, key=lambda r: (_chain(r.scenario, r.name), r.step)):
         wanted = [
             w
@@ -628,52 +633,76 @@ def _runs(refs: list[discovery.InstanceRef], all_steps: list[int]) -> list[list[
     return runs
 
 
+def chain_steps(
+    opened: dict[str, tuple[_Instance, reference_cache.CachedReference]],
+) -> dict[str, list[int]]:
+    """Every step of each chain among ``opened``, sorted: stored steps included."""
+    steps: dict[str, list[int]] = {}
+    for inst, _ in opened.values():
+        steps.setdefault(_chain(inst.ref.scenario, inst.ref.name), []).append(int(inst.ref.step))
+    return {chain: sorted(values) for chain, values in steps.items()}
+
+
 def run_hot_chains(
     worker: Worker,
     config: SolveConfig,
     store: ResultsStore,
     summary: RunSummary,
-    chains: dict[tuple[str, str, str], tuple[SolverChoice, list[discovery.InstanceRef]]],
+    chains: HotChains,
     opened: dict[str, tuple[_Instance, reference_cache.CachedReference]],
-    resume: tuple[dict[tuple[str, str, str, int], Previous], dict[tuple[str, str, str], int]],
+    resume: HotResume,
     bar: Any,
 ) -> None:
     """Every hot chain, in order; the chains of a scenario share an instance cache."""
     cache = InstanceCache()
-    for (_, _, level), (solver, chain_refs) in chains.items():
-        _run_hot_chain(
-            worker, config, store, summary, solver, level, chain_refs, opened, resume, bar, cache
+    steps = chain_steps(opened)
+
+    def emit(row: dict[str, Any]) -> None:
+        store.append(row)
+        summary.new_rows[row["status"]] += 1
+        bar.update(1)
+
+    for (chain, _, level), (solver, chain_refs) in chains.items():
+        run_hot_chain(
+            worker,
+            config,
+            solver,
+            level,
+            chain_refs,
+            opened,
+            steps.get(chain, []),
+            resume,
+            emit,
+            cache,
         )
 
 
-def _run_hot_chain(
+def run_hot_chain(
     worker: Worker,
     config: SolveConfig,
-    store: ResultsStore,
-    summary: RunSummary,
     solver: SolverChoice,
     level: str,
     refs: list[discovery.InstanceRef],
     opened: dict[str, tuple[_Instance, reference_cache.CachedReference]],
-    resume: tuple[dict[tuple[str, str, str, int], Previous], dict[tuple[str, str, str], int]],
-    bar: Any,
+    all_steps: list[int],
+    resume: HotResume,
+    emit: Callable[[dict[str, Any]], None],
     cache: InstanceCache,
 ) -> None:
     """The ``hot`` rows of one chain: each run of missing steps through one session.
 
-    A run starts at a step whose predecessor is already stored (a resumed chain)
-    or at the chain's first step; it is warm-started from the stored solution
-    of the step before it, if that is the immediately preceding step. A run
-    after stored steps opens a fresh session: a reopening.
+    ``all_steps`` are the chain's steps in this run, stored ones included: a run
+    of missing steps ends where a stored step lies between two. A run starts at a
+    step whose predecessor is already stored (a resumed chain) or at the chain's
+    first step; it is warm-started from the stored solution of the step before
+    it, if that is the immediately preceding step. A run after stored steps opens
+    a fresh session: a reopening. Each finished row goes to ``emit``.
     """
     solutions, stored_reopens = resume
     refs = [r for r in refs if r.name in opened]  # invalid files were skipped
     if not refs:
         return
     chain = _chain(refs[0].scenario, refs[0].name)
-    all_steps = sorted(
-        int(i.ref.step) for i, _ in opened.values() if _chain(i.ref.scenario, i.ref.name) == chain
-    )
     options = solver.info.settings(LEVELS[level], config.time_limit)
     reopens = stored_reopens.get((chain, solver.name, level), 0)
     for n_run, run in enumerate(_runs(refs, all_steps)):
@@ -728,8 +757,7 @@ def _run_hot_chain(
                 step.warm_started,
                 extra,
             )
-            store.append(row)
-            summary.new_rows[outcome.status] += 1
+            emit(row)
             if outcome.status in ("error", "crashed", "timeout"):
                 logger.info(
                     "%s %s %s hot: %s (%s)",
@@ -739,7 +767,6 @@ def _run_hot_chain(
                     outcome.status,
                     outcome.error,
                 )
-            bar.update(1)
 
         reopens = run_chain(worker, task, record)
 
