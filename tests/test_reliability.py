@@ -900,3 +900,30 @@ def test_sparse_dump_resumes_to_the_same_files(
     assert manifest["files"] == json.loads((fresh.folder / MANIFEST).read_text())["files"]
     plain = dump_scenario(scenario, tmp_path / "two", LoopSolver(), stop=0.3)  # not resumed
     assert plain.sparse_files == [] and len(step_hashes(folder)) == 30
+
+
+def test_journal_lines_read_back_as_written() -> None:
+    """The fast (orjson) and the exact (json) journal paths give the same row back."""
+    import math
+
+    from qpbench.bench.results import _parse_line, journal_line
+
+    finite = {
+        "instance": "fig1/step_00001",
+        "runtime": np.float64(1.5e-4),
+        "n_iter": np.int64(7),
+        "found": True,
+        "error": None,
+        "x": np.array([1.0, -2.5e-300, 3.0]),
+        "primal_residual": float("nan"),
+    }
+    back = _parse_line(journal_line(finite))
+    assert back["x"] == [1.0, -2.5e-300, 3.0]
+    assert back["runtime"] == 1.5e-4 and back["n_iter"] == 7 and back["found"] is True
+    assert back["primal_residual"] is None  # a scalar NaN is null
+    odd = dict(finite, dual_residual=float("inf"), x=np.array([np.nan, np.inf, 1.0]))
+    back = _parse_line(journal_line(odd))
+    assert back["dual_residual"] == math.inf
+    assert math.isnan(back["x"][0]) and back["x"][1:] == [math.inf, 1.0]
+    strided = dict(finite, x=np.arange(6.0)[::2])  # not contiguous: json writes it
+    assert _parse_line(journal_line(strided))["x"] == [0.0, 2.0, 4.0]

@@ -133,16 +133,6 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-def _finite(value: Any) -> bool:
-    if isinstance(value, float):
-        return math.isfinite(value)
-    if isinstance(value, np.ndarray) and value.dtype.kind == "f":
-        return bool(np.isfinite(value).all())
-    if isinstance(value, np.floating):
-        return bool(np.isfinite(value))
-    return True
-
-
 def journal_line(row: dict[str, Any]) -> str:
     """One journal line for ``row`` (a scalar NaN becomes null).
 
@@ -151,11 +141,19 @@ def journal_line(row: dict[str, Any]) -> str:
     vector, goes through :mod:`json`, which writes ``Infinity``/``NaN`` so that
     they read back as they were.
     """
-    record = {
-        k: None if isinstance(v, float | np.floating) and math.isnan(v) else v
-        for k, v in row.items()
-    }
-    if all(_finite(v) for v in record.values()):
+    record: dict[str, Any] = {}
+    finite = True
+    for k, v in row.items():
+        kind = type(v)
+        if kind is float or isinstance(v, np.floating):
+            if math.isnan(v):
+                v = None
+            elif math.isinf(v):
+                finite = False
+        elif kind is np.ndarray and v.dtype.kind == "f" and not np.isfinite(v).all():
+            finite = False
+        record[k] = v
+    if finite:
         try:
             return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY).decode() + "\n"
         except orjson.JSONEncodeError:  # e.g. a non-contiguous array: json takes it
