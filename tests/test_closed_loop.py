@@ -98,3 +98,22 @@ def test_interrupt_keeps_the_steps_done(monkeypatch):
     result = simulate(load_scenario("fig1"), on_step=hook, stop=0.2)
     assert not result.complete
     assert len(result.record) == 7
+
+
+def test_disturbance_at_time_zero_starts_the_arm_displaced():
+    """t_d = 0 (allowed by the scenario format): θ(0) = θ0 + δ, the path still from θ0."""
+    from dataclasses import replace
+
+    from qpbench.model.robot import THETA0
+    from qpbench.model.scenario import Disturbance
+
+    base = load_scenario("fig1")
+    delta = (0.03, -0.03, 0.03, -0.03, 0.03, -0.03, 0.03)
+    moved = replace(base, disturbance=Disturbance(time=0.0, delta=delta))
+    calm, pushed = simulate(base, stop=0.5), simulate(moved, stop=0.5)
+    thetas = [f"theta_{j}" for j in range(7)]
+    np.testing.assert_allclose(pushed.record[thetas].iloc[0], THETA0 + np.array(delta))
+    path = ["r_d_x", "r_d_y", "r_d_z"]
+    np.testing.assert_allclose(pushed.record[path], calm.record[path])
+    assert pushed.record.error.iloc[0] > 10 * calm.record.error.iloc[0]
+    assert pushed.record.error.iloc[-1] < 1e-3  # and it recovers

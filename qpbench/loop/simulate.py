@@ -124,6 +124,8 @@ def simulate(
     n = scenario.n_steps if stop is None else min(scenario.n_steps, round(stop / tau))
     k_dist = scenario.disturbance_step
     delta = None if scenario.disturbance is None else np.asarray(scenario.disturbance.delta)
+    if delta is not None and k_dist == 0:  # the arm starts displaced from the path's θ(0)
+        theta = theta + delta
 
     thetas = np.full((n, p), np.nan)
     inputs = np.full((n, p), np.nan)
