@@ -11,7 +11,7 @@ Export a dump, then point qpbenchmark at the exported files::
 or ``python problems/qpbench_mat.py run`` (results go to
 ``results/qpbench_mat.parquet`` under the current folder). The folder is
 ``$QPBENCH_MAT_DIR`` if set, else ``exports/`` (the default of ``qpbench export
---out``); ``$QPBENCH_SCENARIOS`` (comma-separated) restricts the scenarios.
+--out``); ``$QPBENCH_ONLY_SCENARIOS`` (comma-separated) restricts the scenarios.
 
 The test set is laid out like qpsolvers' Maros-Meszaros one
 (https://github.com/qpsolvers/maros_meszaros_qpbenchmark/blob/main/maros_meszaros.py):
@@ -109,7 +109,7 @@ class QpbenchMat(_rhc.QpbenchRhc):
             logger.warning("folder %s does not exist", root)
             return []
         files = sorted(root.rglob("*.mat"))
-        scenarios = os.environ.get("QPBENCH_SCENARIOS")
+        scenarios = os.environ.get("QPBENCH_ONLY_SCENARIOS")
         if scenarios:
             wanted = {s.strip() for s in scenarios.split(",")}
             files = [f for f in files if f.parent.name in wanted]

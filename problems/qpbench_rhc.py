@@ -13,7 +13,7 @@ report asks for a name on standard input).
 or ``python problems/qpbench_rhc.py run`` (results then go to
 ``results/qpbench_rhc.parquet`` under the current folder). The dump directory is
 ``$QPBENCH_DUMP_DIR`` if set, else ``dumps/`` in the current directory (the
-default of ``qpbench dump --out``). ``$QPBENCH_SCENARIOS`` (comma-separated)
+default of ``qpbench dump --out``). ``$QPBENCH_ONLY_SCENARIOS`` (comma-separated)
 restricts the scenarios and ``$QPBENCH_MAX_STEPS`` the steps per scenario.
 
 Each step file ``<scenario>/step_NNNNN.npz`` becomes a problem named
@@ -133,7 +133,7 @@ class QpbenchRhc(qpbenchmark.TestSet):
             logger.warning("dump directory %s does not exist", root)
             return []
         refs = discovery.discover(root, self.formulations)
-        scenarios = os.environ.get("QPBENCH_SCENARIOS")
+        scenarios = os.environ.get("QPBENCH_ONLY_SCENARIOS")
         if scenarios:
             wanted = {s.strip() for s in scenarios.split(",")}
             refs = [r for r in refs if r.scenario in wanted]

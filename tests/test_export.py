@@ -642,7 +642,7 @@ def test_qpbenchmark_test_set_over_exported_mat_files(monkeypatch, tmp_path: Pat
     inputs = (SAMPLES / "fig8-n5", SAMPLES / "experiment")
     export_instances(ExportConfig(inputs=inputs, format="mat", out=out))
     monkeypatch.setenv("QPBENCH_MAT_DIR", str(out))
-    monkeypatch.delenv("QPBENCH_SCENARIOS", raising=False)
+    monkeypatch.delenv("QPBENCH_ONLY_SCENARIOS", raising=False)
     spec = importlib.util.spec_from_file_location("qpbench_mat", REPO / "problems/qpbench_mat.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -656,5 +656,5 @@ def test_qpbenchmark_test_set_over_exported_mat_files(monkeypatch, tmp_path: Pat
     assert all(isinstance(p.P, np.ndarray) and isinstance(p.G, np.ndarray) for p in problems)
     solution, _ = qpbenchmark_utils.time_solve_problem(problems[0], "quadprog")  # dense solver
     assert solution.found
-    monkeypatch.setenv("QPBENCH_SCENARIOS", "fig8-n5")
+    monkeypatch.setenv("QPBENCH_ONLY_SCENARIOS", "fig8-n5")
     assert len(list(module.QpbenchMat())) == 13

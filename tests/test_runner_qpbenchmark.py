@@ -38,6 +38,6 @@ def test_qpbenchmark_loads_instances(tmp_path: Path, monkeypatch: pytest.MonkeyP
     high = test_set.solver_settings["high_accuracy"]
     assert high["rnn"]["eps_abs"] == 1e-9 and high["rnn"]["eps_rel"] == 0
 
-    monkeypatch.setenv("QPBENCH_SCENARIOS", "fig8")
+    monkeypatch.setenv("QPBENCH_ONLY_SCENARIOS", "fig8")
     monkeypatch.setenv("QPBENCH_MAX_STEPS", "1")
     assert [p.name for p in test_set] == ["fig8_step_00000"]
