@@ -321,9 +321,12 @@ def solve_hot_chain(
     opened: dict[str, tuple[_Instance, reference_cache.CachedReference]] = {}
     results: dict[str, InstanceResult] = {}
     invalid_steps: set[int] = set()
+    cache = getattr(_local, "hot_cache", None)
+    if cache is None:  # this worker thread's instances, kept over its chains
+        cache = _local.hot_cache = InstanceCache()
     for ref in sorted(refs, key=lambda r: r.step):
         try:
-            inst, problem = _open_cached(ref)
+            inst, problem = _open(ref, {}, cache)
         except InstanceError as exc:
             results[ref.name] = InstanceResult(ref.name, invalid=exc.reason)
             invalid_steps.add(int(ref.step))
@@ -338,9 +341,7 @@ def solve_hot_chain(
         rows.append(row)
 
     steps = [s for s in all_steps if s not in invalid_steps]  # as a serial run skips them
-    run_hot_chain(
-        worker, config, solver, level, list(refs), opened, steps, resume, emit, InstanceCache()
-    )
+    run_hot_chain(worker, config, solver, level, list(refs), opened, steps, resume, emit, cache)
     seconds = (time.perf_counter() - t0) / max(1, len(results))
     for res in results.values():
         res.seconds = seconds

@@ -398,15 +398,22 @@ def _make_row(
     }
 
 
-def _open(r: discovery.InstanceRef, manifests: dict[Path, dict[str, str]]) -> tuple[_Instance, Any]:
+def _open(
+    r: discovery.InstanceRef,
+    manifests: dict[Path, dict[str, str]],
+    cache: InstanceCache | None = None,
+) -> tuple[_Instance, Any]:
     """Read and validate an instance file (also against its manifest's sha256).
+
+    With ``cache``, the problem is read through it (and kept there for the hot
+    chains, which solve it again).
 
     Raises
     ------
     InstanceError
         If the file is invalid.
     """
-    problem, meta, _ = load_instance(r.path)
+    problem, meta, _ = load_instance(r.path) if cache is None else cache.get(r.path)
     tau = float(meta["tau"]) if "tau" in meta else None
     if r.path.parent not in manifests:
         manifests[r.path.parent] = discovery.manifest_hashes(r.path.parent)
@@ -529,10 +536,13 @@ def run_solve(config: SolveConfig) -> RunSummary:
         smoothing=0,
         disable=None if config.progress else True,
     )
+    # the hot chains' instances, read once for the plan and the chains
+    hot_cache = InstanceCache()
+    hot_names = {r.name for _, chain_refs in chains.values() for r in chain_refs}
     try:
         for r, todo in plan:
             try:
-                inst, problem = _open(r, manifests)
+                inst, problem = _open(r, manifests, hot_cache if r.name in hot_names else None)
             except InstanceError as exc:
                 summary.invalid.append((r.name, exc.reason))
                 logger.warning("skipped %s: %s", r.name, exc.reason)
@@ -609,7 +619,15 @@ def run_solve(config: SolveConfig) -> RunSummary:
                 for key in stale:
                     del cache[key]
         run_hot_chains(
-            worker, config, store, summary, chains, opened, (resume_hot, stored_reopens), bar
+            worker,
+            config,
+            store,
+            summary,
+            chains,
+            opened,
+            (resume_hot, stored_reopens),
+            bar,
+            hot_cache,
         )
     except KeyboardInterrupt:
         summary.interrupted = True
@@ -652,9 +670,10 @@ def run_hot_chains(
     opened: dict[str, tuple[_Instance, reference_cache.CachedReference]],
     resume: HotResume,
     bar: Any,
+    cache: InstanceCache | None = None,
 ) -> None:
-    """Every hot chain, in order; the chains of a scenario share an instance cache."""
-    cache = InstanceCache()
+    """Every hot chain, in order; the chains share an instance ``cache`` (a new one if None)."""
+    cache = InstanceCache() if cache is None else cache
     steps = chain_steps(opened)
 
     def emit(row: dict[str, Any]) -> None:
