@@ -68,9 +68,9 @@ class LoopConfig:
         return LoopSolver(self.solver, self.settings(scenario))
 
 
-def _realtime(gamma: float) -> Callable[[Scenario], dict[str, Any]]:
+def _realtime(gamma: float, **extra: Any) -> Callable[[Scenario], dict[str, Any]]:
     def settings(scenario: Scenario) -> dict[str, Any]:
-        return {"mode": "realtime", "window": scenario.tau, "gamma": gamma}
+        return {"mode": "realtime", "window": scenario.tau, "gamma": gamma, **extra}
 
     return settings
 
@@ -115,6 +115,17 @@ CONFIGS: dict[str, LoopConfig] = {
             "dnn",
             _realtime(5e4),
             "the simplified dual network of [21], one sampling period of pseudo-time, γ = 5e4",
+        ),
+        *(
+            LoopConfig(
+                f"dnn-rows-realtime-{tag}",
+                "dnn",
+                _realtime(gamma, equality="rows"),
+                f"the same network with (9e) as two inequality rows l = u of [21]'s "
+                f"l <= Ex <= u, so the network evolves the terminal equality too (its full "
+                f"state carried from step to step), one sampling period, γ = {tag[1:]}",
+            )
+            for tag, gamma in (("g100", 100.0), ("g5e4", 5e4))
         ),
         LoopConfig(
             "dnn-converged",

@@ -13,7 +13,13 @@ from matplotlib.figure import Figure
 
 from qpbench.model.robot import PANDA
 from qpbench.report import figures
-from qpbench.report.figures.style import ACTUAL_COLOR, SCHEME_COLORS
+from qpbench.report.fig7 import GAMMAS, Fig7, Reading
+from qpbench.report.figures.style import (
+    ACTUAL_COLOR,
+    SCHEME_COLORS,
+    config_style,
+    linestyle_name,
+)
 from qpbench.report.inputs import CONFIG_ORDER, LEVELS, PAPER_CONFIGS, Inputs, config_key
 from qpbench.report.sections import SCHEMES
 from qpbench.report.stats import families, family_key, has_reference
@@ -56,9 +62,14 @@ def _shown(config: str) -> str:
     )
 
 
-def _dnn_caption(scenario: str, dnn: dict[str, pd.DataFrame], inputs: Inputs) -> str:
+def _dnn_caption(
+    scenario: str, dnn: dict[str, pd.DataFrame], inputs: Inputs, reading: Reading
+) -> str:
     """Fig. 7's caption, saying what is drawn (fallback ticks only if there are any)."""
-    rows = ", ".join(f"`{c}`" for c in dnn)
+    rows = ", ".join(
+        f"`{c}` γ = {GAMMAS[reading.configs.index(c)]}, {linestyle_name(config_style(c).linestyle)}"
+        for c in dnn
+    )
     reference = inputs.record(scenario, "reference")
     third = "; no `reference` record, so no distance panel"
     if reference is not None:
@@ -85,19 +96,42 @@ def _dnn_caption(scenario: str, dnn: dict[str, pd.DataFrame], inputs: Inputs) ->
     t_d = inputs.disturbance_time(scenario)
     dist = f", disturbance at t = {t_d:g} s (red dotted)" if t_d is not None else ""
     return (
-        f"Fig. 7: `{scenario}` with the DNN solver in real-time mode, one row per γ ({rows}; "
-        f"γ = 100 dashed, γ = 5e4 dotted){dist}. Left: top view, desired dashed black; "
+        f"Fig. 7: `{scenario}` with the DNN solver in real-time mode, {reading.label}, one "
+        f"row per γ ({rows}){dist}. Left: top view, desired dashed black; "
         f"middle: tracking error, grey dashed 1e-3 m{third}{ticks}."
     )
 
 
-def _dnn_build(scenario: str, dnn: dict[str, pd.DataFrame], inputs: Inputs) -> Figure:
+def _dnn_build(
+    scenario: str, dnn: dict[str, pd.DataFrame], inputs: Inputs, reading: Reading
+) -> Figure:
     return figures.dnn_figure(
         dnn,
-        f"Fig. 7 — DNN in the loop, {scenario}",
+        f"Fig. 7 — DNN in the loop, {scenario}, {reading.label}",
         inputs.record(scenario, "reference"),
         inputs.disturbance_time(scenario),
+        {c: f"{c} [{reading.key}]" for c in dnn},
     )
+
+
+def _fig7(inputs: Inputs, w: FigureWriter, scenario: str, name: str) -> None:
+    """Fig. 7 of ``scenario``: the reading that shows the paper's pattern as ``name``,
+    the other as ``name_<reading>``, then the table of the four runs and the verdict."""
+    fig7 = Fig7.measure(inputs, scenario)
+    shown = fig7.shown()
+    if not shown:
+        w.note(f"Fig. 7: no DNN real-time record of `{scenario}`; skipped.")
+        return
+    for i, reading in enumerate(shown):
+        dnn = {c: r for c in reading.configs if (r := inputs.record(scenario, c)) is not None}
+        if not dnn:
+            continue
+        w.add(
+            name if i == 0 else f"{name}_{reading.key}",
+            _dnn_caption(scenario, dnn, inputs, reading),
+            partial(_dnn_build, scenario, dnn, inputs, reading),
+        )
+    w.parts.append(fig7.table() + "\n" + fig7.sentence() + "\n")
 
 
 def paper_figures(inputs: Inputs, w: FigureWriter) -> None:
@@ -146,13 +180,8 @@ def paper_figures(inputs: Inputs, w: FigureWriter) -> None:
         )
     else:
         w.note("Fig. 3: no record of `fig3a` or `fig3b`; skipped.")
-    dnn_configs = ("dnn-realtime-g100", "dnn-realtime-g5e4")
     for scenario, name in (("fig1", "fig7_dnn"), ("fig8", "fig7_dnn_fig8")):
-        dnn = {c: r for c in dnn_configs if (r := inputs.record(scenario, c)) is not None}
-        if not dnn:
-            w.note(f"Fig. 7: no DNN real-time record of `{scenario}`; skipped.")
-            continue
-        w.add(name, _dnn_caption(scenario, dnn, inputs), partial(_dnn_build, scenario, dnn, inputs))
+        _fig7(inputs, w, scenario, name)
     for scheme, fig_no in (("mvn", "9"), ("man", "10")):
         scenario = f"fig8-{scheme}"
         config, rec = inputs.pick(scenario, (*PAPER_CONFIGS, *CONFIG_ORDER))

@@ -25,6 +25,7 @@ from qpbench.report.figures.style import (
     FALLBACK_MARKER,
     START_STYLE,
     THRESHOLD_STYLE,
+    LineStyle,
     joint_color,
     pose_color,
 )
@@ -54,7 +55,7 @@ def top_view(
     record: pd.DataFrame,
     disturbance_time: float | None = None,
     color: str = ACTUAL_COLOR,
-    linestyle: str = "-",
+    linestyle: LineStyle = "-",
 ) -> None:
     """Desired (dashed black) and actual end-effector path, seen from above [m]."""
     ax.plot(record["r_d_x"], record["r_d_y"], lw=1.2, label="desired $r_d$", **DESIRED_STYLE)
@@ -107,7 +108,7 @@ def tracking_error(
     label: str | None = None,
     col: str = ACTUAL_COLOR,
     mark_fallbacks: bool = True,
-    linestyle: str = "-",
+    linestyle: LineStyle = "-",
 ) -> None:
     """Tracking error ``‖f(θ) - r_d‖`` [m] on a log axis, fallback steps marked."""
     t = record["t"].to_numpy()

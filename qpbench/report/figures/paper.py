@@ -88,12 +88,14 @@ def dnn_figure(
     title: str,
     reference: pd.DataFrame | None = None,
     disturbance_time: float | None = None,
+    labels: Mapping[str, str] | None = None,
 ) -> Figure:
     """Fig. 7 layout: per loop config, a top view and the tracking error, and a third
     panel with the end-effector's distance [m] from the ``reference`` run.
 
     ``records`` is keyed by loop config name, whose style (:func:`.style.config_style`)
-    draws the row, so the γ settings differ in line style. The third panel shows
+    draws the row, so the γ settings differ in line style; ``labels`` maps a
+    config to the name in its panel titles (default: the config). The third panel shows
     how far each run departs from the converged one even where the tracking
     errors look alike (distances below :data:`.panels.ERROR_FLOOR` are drawn at
     it); without ``reference`` it is left out.
@@ -104,13 +106,14 @@ def dnn_figure(
     axes = fig.subplots(n, ncols, squeeze=False)
     for row, (config, record) in zip(axes, records.items(), strict=False):
         style = config_style(config)
+        name = (labels or {}).get(config, config)
         panels.top_view(row[0], record, disturbance_time, style.color, style.linestyle)
-        row[0].set_title(f"top view, {config}", fontsize="small")
+        row[0].set_title(f"top view, {name}", fontsize="small")
         panels.tracking_error(
             row[1], record, disturbance_time, col=style.color, linestyle=style.linestyle
         )
         row[1].set_title(
-            f"tracking error, {config} (max {record['error'].max():.3g} m)", fontsize="small"
+            f"tracking error, {name} (max {record['error'].max():.3g} m)", fontsize="small"
         )
         if reference is not None:
             raw = path_distance(record, reference)
@@ -126,7 +129,7 @@ def dnn_figure(
             ax.set_ylabel(r"$\|f(\theta) - f_{ref}\|$ [m]")
             ax.grid(True, which="major", alpha=0.3)
             ax.set_title(
-                f"distance from the reference run, {config} (max {float(raw.max()):.2g} m)",
+                f"distance from the reference run, {name} (max {float(raw.max()):.2g} m)",
                 fontsize="small",
             )
     fig.suptitle(title)

@@ -33,6 +33,10 @@ logger = logging.getLogger(__name__)
 DPI = 110
 
 
+#: A Matplotlib line style: a name, or ``(offset, (on, off, ...))`` in points.
+LineStyle = str | tuple[int, tuple[int, ...]]
+
+
 @dataclass(frozen=True)
 class Style:
     """How one solver or loop config is drawn.
@@ -49,9 +53,9 @@ class Style:
 
     color: str
     marker: str
-    linestyle: str = "-"
+    linestyle: LineStyle = "-"
 
-    def line(self) -> dict[str, str]:
+    def line(self) -> dict[str, LineStyle]:
         """Keyword arguments ``color``, ``marker``, ``linestyle`` for ``Axes.plot``."""
         return {"color": self.color, "marker": self.marker, "linestyle": self.linestyle}
 
@@ -100,7 +104,11 @@ CONFIG_LINESTYLES = {
     "rnn-realtime": "--",
     "dnn-realtime-g100": "--",
     "dnn-realtime-g5e4": ":",
+    "dnn-rows-realtime-g100": "-.",
+    "dnn-rows-realtime-g5e4": (0, (3, 1, 1, 1, 1, 1)),
 }
+#: Words for the line styles above, for captions.
+LINESTYLE_NAMES = {"-": "solid", "--": "dashed", ":": "dotted", "-.": "dash-dotted"}
 
 #: Colours of the joints 1-7 (joint-quantity panels only, never a solver).
 JOINT_COLORS = (
@@ -162,6 +170,13 @@ def config_style(config: str) -> Style:
     base = solver_style(config_solver(config))
     linestyle = CONFIG_LINESTYLES.get(config, "--" if "realtime" in config else "-")
     return Style(base.color, base.marker, linestyle)
+
+
+def linestyle_name(linestyle: LineStyle) -> str:
+    """A word for a line style, for captions (a dash tuple is the dash-dot-dot above)."""
+    if isinstance(linestyle, str):
+        return LINESTYLE_NAMES.get(linestyle, linestyle)
+    return "dash-dot-dotted"
 
 
 def pose_color(i: int, n: int) -> str:
