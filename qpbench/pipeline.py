@@ -81,6 +81,8 @@ class Plan:
     hot_levels: tuple[str, ...] = ("high",)
 
 
+#: Every loop config, both readings of the DNN [21] of Fig. 7 included (the two
+#: ``dnn-rows-realtime-*`` runs add about 12 s on fig1 and 23 s on fig8 here).
 ALL_CONFIGS = tuple(loop_compare.CONFIGS)
 PAPER_LOOP_CONFIGS = ("reference", "rnn-realtime")
 

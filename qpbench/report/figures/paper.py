@@ -95,7 +95,7 @@ def dnn_figure(
 
     ``records`` is keyed by loop config name, whose style (:func:`.style.config_style`)
     draws the row, so the γ settings differ in line style; ``labels`` maps a
-    config to the name in its panel titles (default: the config). The third panel shows
+    config to the name in its top view's title (default: the config). The third panel shows
     how far each run departs from the converged one even where the tracking
     errors look alike (distances below :data:`.panels.ERROR_FLOOR` are drawn at
     it); without ``reference`` it is left out.
@@ -113,7 +113,7 @@ def dnn_figure(
             row[1], record, disturbance_time, col=style.color, linestyle=style.linestyle
         )
         row[1].set_title(
-            f"tracking error, {name} (max {record['error'].max():.3g} m)", fontsize="small"
+            f"tracking error, {config} (max {record['error'].max():.3g} m)", fontsize="small"
         )
         if reference is not None:
             raw = path_distance(record, reference)
@@ -129,7 +129,7 @@ def dnn_figure(
             ax.set_ylabel(r"$\|f(\theta) - f_{ref}\|$ [m]")
             ax.grid(True, which="major", alpha=0.3)
             ax.set_title(
-                f"distance from the reference run, {name} (max {float(raw.max()):.2g} m)",
+                f"distance from reference, {config} (max {float(raw.max()):.2g} m)",
                 fontsize="small",
             )
     fig.suptitle(title)
