@@ -43,8 +43,8 @@ def test_loop_configs_take_their_solvers_colour() -> None:
         )
     variants = ["rnn-realtime", "rnn-converged"]
     assert len({config_style(c).linestyle for c in variants}) == 2
-    dnn = ["dnn-realtime-g100", "dnn-realtime-g5e4", "dnn-converged"]
-    assert len({config_style(c).linestyle for c in dnn}) == 3
+    dnn = [c for c in CONFIGS if c.startswith("dnn-")]
+    assert len({config_style(c).linestyle for c in dnn}) == len(dnn) == 5
 
 
 def test_unknown_solver_gets_a_stable_style() -> None:
