@@ -121,8 +121,8 @@ CONFIGS: dict[str, LoopConfig] = {
                 f"dnn-rows-realtime-{tag}",
                 "dnn",
                 _realtime(gamma, equality="rows"),
-                f"the same network with (9e) as two inequality rows l = u of [21]'s "
-                f"l <= Ex <= u, so the network evolves the terminal equality too (its full "
+                "the simplified dual network of [21] with (9e) as a two-sided row l = u of "
+                "its l <= Ex <= u, so the network evolves the terminal equality too (its full "
                 f"state carried from step to step), one sampling period, γ = {tag[1:]}",
             )
             for tag, gamma in (("g100", 100.0), ("g5e4", 5e4))
