@@ -80,7 +80,7 @@ from qpbench.instances import discovery
 from qpbench.instances.load import InstanceCache, load_instance
 from qpbench.sessions.warm_start import DEFAULT_WARM_MODE
 from qpbench.sessions.warm_start import MODES as WARM_MODES
-from qpbench.solvers import kkt, register_mpc_solvers, register_solvers
+from qpbench.solvers import is_installed, kkt, register_mpc_solvers, register_solvers
 from qpbench.solvers.settings import (
     DEFAULT_SOLVERS,
     LEVELS,
@@ -242,8 +242,6 @@ class SolveConfig:
 
 def resolve_solvers(names: Sequence[str], summary: RunSummary) -> list[SolverChoice]:
     """Map solver names to choices; unknown names are a usage error."""
-    import qpsolvers
-
     register_solvers()
     register_mpc_solvers()  # hpipm, qpoases, if casadi is installed
     choices: list[SolverChoice] = []
@@ -257,7 +255,7 @@ def resolve_solvers(names: Sequence[str], summary: RunSummary) -> list[SolverCho
             choices.append(SolverChoice(name, spec, custom_solver_info(name)))
         elif name not in SOLVERS:
             _bad_usage(f"unknown solver {name!r} (known: {', '.join(SOLVERS)})")
-        elif name not in qpsolvers.available_solvers:
+        elif not is_installed(name):
             summary.skipped_solvers.append((name, "not installed"))
         else:
             choices.append(SolverChoice(name, name, SOLVERS[name]))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
@@ -39,11 +40,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the loops; print the summary; status 1 if a run did not finish."""
-    from qpbench.loop.compare import LoopRunConfig, run_loops
+    from qpbench.loop.compare import CONFIGS, LoopRunConfig, installed_configs, run_loops
     from qpbench.model.scenario import load_scenario
 
     for name in args.scenarios:  # bad input before a cluster is started
         load_scenario(name)
+    known = [CONFIGS[c] for c in args.configs if c in CONFIGS]  # unknown: run_loops says so
+    for name, reason in installed_configs(known)[1]:
+        print(f"qpbench loop: skipping config {name}: {reason}", file=sys.stderr)
     with cluster_session(args, "loop") as address:
         table = run_loops(
             LoopRunConfig(

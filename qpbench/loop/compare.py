@@ -30,6 +30,7 @@ from qpbench.loop.metrics import LoopMetrics
 from qpbench.loop.solver import LoopSolver
 from qpbench.model.scenario import Scenario, load_scenario
 from qpbench.procs import die_with_parent
+from qpbench.solvers.settings import SOLVERS, runs_on
 
 logger = logging.getLogger(__name__)
 
@@ -56,12 +57,16 @@ class LoopConfig:
         Builds the solver settings for a scenario (e.g. the real-time window = τ).
     description
         One sentence for the report's legend: what runs, and how.
+    formulation
+        What the solver is handed: ``"condensed"``, the QP (10), or
+        ``"sparse"``, the uncondensed scheme (9) (RHC scenarios only).
     """
 
     name: str
     solver: str
     settings: Callable[[Scenario], dict[str, Any]] = field(default=lambda s: {})
     description: str = ""
+    formulation: str = "condensed"
 
     def loop_solver(self, scenario: Scenario) -> LoopSolver:
         """The loop solver for ``scenario``."""
@@ -77,6 +82,51 @@ def _realtime(gamma: float, **extra: Any) -> Callable[[Scenario], dict[str, Any]
 
 def _converged(scenario: Scenario) -> dict[str, Any]:
     return {"time_limit": NEURAL_STEP_LIMIT}
+
+
+#: Suffix of a config that hands its solver the sparse scheme (9), as in the report.
+SPARSE_SUFFIX = "-sparse"
+#: QP solvers in the closed loop at their defaults, each on every formulation the
+#: settings table (:data:`qpbench.solvers.settings.SOLVERS`) allows it, in table order.
+LOOP_QP_SOLVERS = (
+    "osqp",
+    "clarabel",
+    "proxqp",
+    "piqp",
+    "daqp",
+    "quadprog",
+    "highs",
+    "qpalm",
+    "hpipm",
+    "qpoases",
+)
+
+
+def _table_options(solver: str) -> Callable[[Scenario], dict[str, Any]]:
+    """The table's options at every level for solvers that need them to work (hpipm's inf)."""
+    options = dict(SOLVERS[solver].base_options) if solver == "hpipm" else {}
+    return lambda scenario: dict(options)
+
+
+def _solver_configs() -> list[LoopConfig]:
+    """``<solver>`` on (10) and ``<solver>-sparse`` on (9), where the table allows each."""
+    out = []
+    for name in LOOP_QP_SOLVERS:
+        for formulation in ("condensed", "sparse"):
+            if not runs_on(name, formulation):
+                continue
+            sparse = formulation == "sparse"
+            out.append(
+                LoopConfig(
+                    name + (SPARSE_SUFFIX if sparse else ""),
+                    name,
+                    _table_options(name),
+                    f"{name} at its default settings"
+                    + (" on the uncondensed scheme (9), warm-started unshifted" if sparse else ""),
+                    formulation,
+                )
+            )
+    return out
 
 
 #: The configs of the comparison, in table order.
@@ -133,12 +183,37 @@ CONFIGS: dict[str, LoopConfig] = {
             _converged,
             f"the dual network run to convergence, {NEURAL_STEP_LIMIT * 1e3:g} ms limit per step",
         ),
-        *(
-            LoopConfig(name, name, description=f"{name} at its default settings")
-            for name in ("osqp", "clarabel", "proxqp", "piqp", "daqp", "quadprog")
-        ),
+        *_solver_configs(),
     )
 }
+
+
+def missing_solver(config: LoopConfig) -> str | None:
+    """Why ``config`` cannot run here (an optional solver not installed), or None.
+
+    The same test as ``qpbench solve``'s (:func:`qpbench.solvers.registry.is_installed`).
+    """
+    info = SOLVERS.get(config.solver)
+    if info is None or not info.optional:
+        return None
+    from qpbench.solvers.registry import is_installed
+
+    return None if is_installed(config.solver) else f"solver {config.solver} not installed"
+
+
+def installed_configs(
+    configs: Sequence[LoopConfig],
+) -> tuple[list[LoopConfig], list[tuple[str, str]]]:
+    """The configs that can run, and (name, reason) for each skipped one."""
+    kept, skipped = [], []
+    for config in configs:
+        reason = missing_solver(config)
+        if reason is None:
+            kept.append(config)
+        else:
+            skipped.append((config.name, reason))
+    return kept, skipped
+
 
 SUMMARY_COLUMNS = [
     "scenario",
@@ -146,6 +221,7 @@ SUMMARY_COLUMNS = [
     "config",
     "solver",
     "settings",
+    "formulation",
     "status",
     "complete",
     *LoopMetrics.__dataclass_fields__,
@@ -162,7 +238,7 @@ def _run_one(
     """Child process: run one loop, write its record and a metrics JSON beside it."""
     die_with_parent()  # ignores SIGINT and SIGTERM: the parent decides
     from qpbench.loop.simulate import simulate
-    from qpbench.solvers import register_solvers, warm_up
+    from qpbench.solvers import register_mpc_solvers, register_solvers, warm_up
 
     register_solvers()
     warm_up()
@@ -170,10 +246,13 @@ def _run_one(
         scenario_path if isinstance(scenario_path, Scenario) else load_scenario(scenario_path)
     )
     config = CONFIGS[config_name]
+    if config.solver in SOLVERS and SOLVERS[config.solver].optional:
+        register_mpc_solvers()  # hpipm, qpoases: casadi's plugins
+    form = config.formulation
     # One untimed step first, so that JIT compilation and imports are not counted
     # as the first step's solve time.
-    simulate(scenario, config.loop_solver(scenario), stop=scenario.tau)
-    result = simulate(scenario, config.loop_solver(scenario), stop=stop)
+    simulate(scenario, config.loop_solver(scenario), stop=scenario.tau, formulation=form)
+    result = simulate(scenario, config.loop_solver(scenario), stop=stop, formulation=form)
     result.record.to_csv(record_path, index=False)
     metrics = result.metrics.as_dict()
     metrics["complete"] = result.complete
@@ -195,6 +274,7 @@ def run_config(
         "config": config.name,
         "solver": config.solver,
         "settings": json.dumps(config.settings(scenario), sort_keys=True),
+        "formulation": config.formulation,
         "disturbance_time": scenario.disturbance.time if scenario.disturbance else math.nan,
         "record": f"{scenario.name}/{record.name}",
         "error": "",
@@ -287,11 +367,17 @@ def compare(
         ``local`` or a Dask scheduler address to run on
         (:mod:`qpbench.loop.distributed`), and the local worker processes.
 
+    A config whose solver is optional and not installed is skipped with a
+    warning (:func:`installed_configs`), never an error.
+
     Raises
     ------
     FolderBusyError
         If another process runs a comparison into the same ``out``.
     """
+    configs, skipped = installed_configs(configs)
+    for name, reason in skipped:
+        logger.warning("loop config %s skipped: %s", name, reason)
     with FolderLock(out / LOOP_DIR, "qpbench loop"):
         return _compare_locked(
             scenarios, configs, out, time_limit, stop, force, progress, cluster, workers

@@ -91,6 +91,7 @@ def lost_run(scenario: Scenario, config: LoopConfig, reason: str) -> LoopRun:
         "config": config.name,
         "solver": config.solver,
         "settings": json.dumps(config.settings(scenario), sort_keys=True),
+        "formulation": config.formulation,
         "status": "crashed",
         "complete": False,
         "disturbance_time": scenario.disturbance.time if scenario.disturbance else math.nan,

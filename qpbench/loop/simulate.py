@@ -84,6 +84,7 @@ def simulate(
     progress: bool = False,
     theta0: np.ndarray | None = None,
     stop: float | None = None,
+    formulation: str = "condensed",
 ) -> ClosedLoopResult:
     """Run the closed loop of a scenario.
 
@@ -104,6 +105,9 @@ def simulate(
     stop
         Run only the first ``stop`` seconds of the scenario (the path keeps its
         period, so a short run is the start of the full one).
+    formulation
+        ``"condensed"``: the solver gets the QP (10); ``"sparse"``: the
+        uncondensed scheme (9) (RHC only), warm-started unshifted.
 
     Returns
     -------
@@ -116,7 +120,7 @@ def simulate(
     theta = np.array(THETA0 if theta0 is None else theta0, dtype=float)
     u_prev = np.zeros(p)
     trajectory = scenario.make_trajectory(robot.fk(theta))
-    controller = make_controller(scenario, trajectory, robot)
+    controller = make_controller(scenario, trajectory, robot, formulation)
     reset = getattr(solver, "reset", None)
     if reset is not None:  # fresh sessions, with the controller's horizon layout
         reset(controller_layout(controller))

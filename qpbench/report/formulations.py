@@ -11,12 +11,12 @@ import logging
 
 import pandas as pd
 
+from qpbench.loop.compare import SPARSE_SUFFIX
 from qpbench.report.markdown import markdown_table, number
 
 logger = logging.getLogger(__name__)
 
-#: Suffix of a solver's name on the sparse scheme (9) in the report's tables.
-SPARSE_SUFFIX = "-sparse"
+__all__ = ["SPARSE_SUFFIX", "base_solver", "label_formulations", "section_formulations"]
 
 
 def label_formulations(df: pd.DataFrame) -> pd.DataFrame:

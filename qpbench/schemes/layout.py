@@ -15,6 +15,13 @@ For the condensed RHC QP (10) (:class:`qpbench.schemes.rhc.RHCBuilder`):
 The MAN (15) and MVN (16) QPs decide one step only: they have no layout
 (:func:`layout_from_metadata` returns None and the warm start is unshifted).
 
+The uncondensed scheme (9) (:class:`qpbench.schemes.sparse.SparseRHCBuilder`)
+has no layout either: its variables are ordered stage by stage
+(``[Δu_0, s_1, Δu_1, …]``), so one joint's horizon is strided, not the
+contiguous block a :class:`Block` describes; :func:`controller_layout` returns
+None for it, and ``shifted`` falls back to ``unshifted`` (the default, and the
+better guess on these QPs, below).
+
 Measured on these QPs: the shift is the textbook MPC guess, but with the
 terminal constraint (9e) at ``k+N`` the optimal plan is relative to the end of
 the horizon rather than to time. On the experiment window (τ = 1 ms, N = 18,
@@ -117,8 +124,13 @@ def layout_from_metadata(meta: Mapping[str, np.ndarray], p: int = 7) -> HorizonL
 
 
 def controller_layout(controller: object) -> HorizonLayout | None:
-    """The layout of a controller's QPs (None for schemes that decide one step only)."""
+    """The layout of a controller's QPs.
+
+    None for schemes that decide one step only, and for the sparse form (9).
+    """
     if getattr(controller, "scheme", None) != "rhc":
+        return None
+    if getattr(controller, "formulation", "condensed") != "condensed":
         return None
     builder = getattr(controller, "builder", None)
     if builder is None:

@@ -197,6 +197,8 @@ class SparseRHCBuilder:
         nu = tuple([p] * Nu + [0] * (N + 1 - Nu))
         ng = tuple([0] * N + [self.m if terminal else 0])
         self.stages = StageStructure(N=N, nx=nx, nu=nu, ng=ng)
+        #: Stages of the relaxed QP (no general rows): :meth:`without_terminal`.
+        self.relaxed_stages = StageStructure(N=N, nx=nx, nu=nu, ng=(0,) * (N + 1))
         # Offsets of each stage's state and input in z.
         off_x = np.zeros(N + 1, dtype=np.int64)
         off_u = np.zeros(N + 1, dtype=np.int64)
@@ -344,6 +346,30 @@ class SparseRHCBuilder:
             lb=self.lb.copy(),
             ub=self.ub.copy(),
             stages=self.stages,
+            du_index=self.du_index.copy(),
+        )
+
+    def without_terminal(self, problem: SparseProblem) -> SparseProblem:
+        """``problem`` without the terminal rows (9e): the closed loop's relaxed QP.
+
+        Only the last ``m`` rows of ``A z = b`` go; the dynamics rows (4)-(6), the
+        bounds and the cost are those of ``problem``, so the relaxed QP is the
+        one a builder with ``terminal=False`` makes at the same state. A problem
+        without terminal rows is returned as it is.
+        """
+        rows = self._terminal_row
+        if problem.A is None or problem.A.shape[0] == rows:
+            return problem
+        A = sp.csc_matrix(problem.A[:rows])
+        A.sort_indices()
+        return SparseProblem(
+            P=problem.P,
+            q=problem.q,
+            A=A,
+            b=np.asarray(problem.b)[:rows].copy(),
+            lb=problem.lb,
+            ub=problem.ub,
+            stages=self.relaxed_stages,
             du_index=self.du_index.copy(),
         )
 

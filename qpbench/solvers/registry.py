@@ -74,6 +74,17 @@ def register_mpc_solvers() -> list[str]:
     return names
 
 
+def is_installed(name: str) -> bool:
+    """Whether qpsolvers can run ``name`` here, once qpbench's own solvers are registered.
+
+    ``qpbench solve`` and ``qpbench loop`` skip, with a note, the solvers for which
+    this is False (an optional one whose extra is not installed).
+    """
+    register_solvers()
+    register_mpc_solvers()  # hpipm, qpoases, if casadi is installed
+    return name in qpsolvers.available_solvers
+
+
 def warm_up() -> float:
     """Compile (or load from numba's cache) every kernel of ``rnn`` and ``dnn``.
 
