@@ -11,6 +11,9 @@ written by hand:
 - the instances without an accepted reference, and whether any solver claimed
   a solution on them;
 - the closed-loop MSRE of ``rnn-realtime`` beside ``reference`` on fig1/fig8;
+- per scenario of fig1/fig8, the fastest solver in closed loop, each solver on
+  its best formulation (:mod:`~qpbench.report.loop_forms`; hpipm and qpoases
+  are peers like any other);
 - every loop run with a limit violation (margin < :data:`MARGIN_TOL`), and
   every loop run that did not finish.
 """
@@ -23,6 +26,7 @@ import math
 import pandas as pd
 
 from qpbench.report.levels import level_order, wrong_claims
+from qpbench.report.loop_forms import fastest_solvers, formulation_cell
 from qpbench.report.markdown import MARGIN_TOL
 from qpbench.report.mpc import mpc_lines
 from qpbench.report.stats import (
@@ -120,6 +124,31 @@ def _ok_row(loop: pd.DataFrame, scenario: str, config: str) -> pd.Series | None:
     return rows.iloc[-1] if len(rows) else None
 
 
+def fastest_loop_lines(loop: pd.DataFrame) -> list[str]:
+    """Per scenario fig1/fig8: the fastest solver in closed loop, on its best formulation."""
+    lines = []
+    for scenario in ("fig1", "fig8"):
+        rows = loop[loop["scenario"] == scenario]
+        if rows.empty:
+            continue
+        ranked = fastest_solvers(rows)
+        head = f"Closed loop `{scenario}`, each solver on its best formulation"
+        if ranked.empty:
+            lines.append(f"{head}: no solver ran every step without a failed step.")
+            continue
+        best = ranked.iloc[0]
+        text = (
+            f"{head}: fastest **{best.config}** ({formulation_cell(best)}), median "
+            f"{_ms(float(best.time_median))} per step, of {len(ranked)} solvers without "
+            "a failed step"
+        )
+        if len(ranked) > 1:
+            nxt = ranked.iloc[1]
+            text += f"; next {nxt.config} ({formulation_cell(nxt)}, {_ms(float(nxt.time_median))})"
+        lines.append(text + ".")
+    return lines
+
+
 def loop_lines(loop: pd.DataFrame) -> list[str]:
     """MSRE of rnn-realtime vs reference on fig1/fig8; limit violations; unfinished runs."""
     lines = []
@@ -136,6 +165,7 @@ def loop_lines(loop: pd.DataFrame) -> list[str]:
             f"Closed loop `{scenario}`: MSRE{after} of rnn-realtime {a:.3e} m vs reference "
             f"{b:.3e} m{ratio}."
         )
+    lines += fastest_loop_lines(loop)
     bad = []
     for _, r in loop.iterrows():
         for col, (name, unit) in MARGINS.items():
@@ -179,6 +209,8 @@ def section_glance(
         f"Generated from the data below. Fastest: by shifted geometric mean of runtime "
         f"(shift {1e3 * shift:g} ms) among solvers with success ≥ {100 * MIN_SUCCESS:.0f}%, "
         "best of its starts, over the instances with an accepted reference. MPC loop: "
-        "hot rows, fewest steps over τ, then lowest p99.\n"
+        "hot rows, fewest steps over τ, then lowest p99. Closed loop: each QP solver (and "
+        "converged neural config) on its best formulation, ranked by median solver time per "
+        "step among the runs that are `ok`, complete and without a failed step.\n"
     )
     return "## At a glance\n\n" + intro + "\n" + "\n".join(f"- {x}" for x in lines) + "\n"

@@ -253,7 +253,8 @@ def solver_figures(inputs: Inputs, w: FigureWriter) -> None:
             w.add(
                 f"loop_runtime_{scenario}",
                 f"Solver time per step along `{scenario}` in closed loop, one line per config in "
-                "its solver's colour and marker (real-time variants dashed or dotted); all "
+                "its solver's colour and marker (real-time variants dashed or dotted, the sparse "
+                "scheme (9) dash-dotted); all "
                 "solver calls of the step, fallbacks included."
                 + (f" No record: {lost}." if lost else ""),
                 lambda recs=recs, s=scenario, t=t_d: figures.loop_runtime_figure(

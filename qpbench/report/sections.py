@@ -11,6 +11,7 @@ import pandas as pd
 
 from qpbench.loop.compare import CONFIGS
 from qpbench.report.inputs import CONFIG_ORDER, PAPER_CONFIGS, config_key
+from qpbench.report.loop_forms import BEST_RULE, formulation_cell, split_best, table_position
 from qpbench.report.markdown import margin_cell, markdown_table, number
 from qpbench.report.stats import family_key, has_reference, reference_solvers
 
@@ -57,9 +58,16 @@ def section_families(df: pd.DataFrame) -> str:
     )
 
 
-def loop_table(rows: pd.DataFrame) -> pd.DataFrame:
-    """Display table of one scenario's closed-loop runs, best MSRE and time in bold."""
-    rows = rows.sort_values("config", key=lambda s: s.map(config_key))
+def loop_table(rows: pd.DataFrame, bold: bool = True) -> pd.DataFrame:
+    """Display table of one scenario's closed-loop runs, best MSRE and time in bold.
+
+    Rows from :func:`~qpbench.report.loop_forms.split_best` also show their
+    formulation and the median time of their solver's other formulation.
+    """
+    if "family" not in rows:
+        rows = pd.concat(split_best(rows))
+    rows = rows.assign(_pos=[table_position(r) for _, r in rows.iterrows()])
+    rows = rows.sort_values("_pos", key=lambda s: s.map(config_key), kind="stable")
     ok = rows[rows["status"] == "ok"]
     best_msre = pd.to_numeric(ok["msre"], errors="coerce").min()
     best_time = pd.to_numeric(ok["time_median"], errors="coerce").min()
@@ -67,7 +75,7 @@ def loop_table(rows: pd.DataFrame) -> pd.DataFrame:
     for _, r in rows.iterrows():
         msre = number(r.get("msre"), ".3e")
         time_med = number(1e3 * float(r.get("time_median", math.nan)), ".3g")
-        ok_row = r["status"] == "ok"
+        ok_row = r["status"] == "ok" and bold
         if ok_row and len(ok) > 1 and msre == number(best_msre, ".3e"):
             msre = f"**{msre}**"
         if ok_row and len(ok) > 1 and time_med == number(1e3 * best_time, ".3g"):
@@ -76,6 +84,7 @@ def loop_table(rows: pd.DataFrame) -> pd.DataFrame:
         out.append(
             {
                 "config": r["config"],
+                "formulation": formulation_cell(r),
                 "status": status,
                 "MSRE [m]": msre,
                 "recovery [s]": number(r.get("recovery_time"), ".3g"),
@@ -86,6 +95,7 @@ def loop_table(rows: pd.DataFrame) -> pd.DataFrame:
                 "relaxed": number(r.get("relaxed_steps"), ".0f"),
                 "brake": number(r.get("brake_steps"), ".0f"),
                 "time median [ms]": time_med,
+                "other form: median [ms]": number(1e3 * float(r["other_time_median"]), ".3g"),
                 "p99 [ms]": number(1e3 * float(r.get("time_p99", math.nan)), ".3g"),
                 "max [ms]": number(1e3 * float(r.get("time_max", math.nan)), ".3g"),
                 "steps": number(r.get("steps"), ".0f"),
@@ -105,7 +115,9 @@ def section_loop(loop: pd.DataFrame) -> str:
         "acceleration limits (negative = violated); failed = steps without an accepted "
         "QP solution, of which relaxed (QP without (9e)) and brake (braking fallback); "
         "time = solver time per step. Bold: best MSRE and median time among `ok` runs. "
-        "A run that timed out or crashed has status `timeout`/`crashed` and no metrics.\n",
+        "A run that timed out or crashed has status `timeout`/`crashed` and no metrics. "
+        f"Formulations: {BEST_RULE}; `other form` is the median time of that solver's "
+        "other formulation, whose full row is in the table below the scenario's.\n",
     ]
     legend = pd.DataFrame(
         [
@@ -124,9 +136,17 @@ def section_loop(loop: pd.DataFrame) -> str:
             if "scheme" in rows and rows["scheme"].notna().any()
             else "rhc"
         )
+        best, others = split_best(rows)
         parts.append(
-            markdown_table(loop_table(rows), f"Closed loop `{scenario}` (scheme {scheme})")
+            markdown_table(loop_table(best), f"Closed loop `{scenario}` (scheme {scheme})")
         )
+        if len(others):
+            parts.append(
+                markdown_table(
+                    loop_table(others, bold=False),
+                    f"Closed loop `{scenario}`: the formulation not chosen",
+                )
+            )
         bad = rows[rows["status"] != "ok"]
         if "error" in bad and len(bad):
             for _, r in bad.iterrows():

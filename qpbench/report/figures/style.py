@@ -166,9 +166,13 @@ def config_solver(config: str) -> str:
 
 
 def config_style(config: str) -> Style:
-    """A loop config's style: its solver's colour and marker, its own line style."""
+    """A loop config's style: its solver's colour and marker, its own line style.
+
+    Real-time variants are dashed, configs on the sparse scheme (9) dash-dotted.
+    """
     base = solver_style(config_solver(config))
-    linestyle = CONFIG_LINESTYLES.get(config, "--" if "realtime" in config else "-")
+    default = "--" if "realtime" in config else "-." if config.endswith("-sparse") else "-"
+    linestyle = CONFIG_LINESTYLES.get(config, default)
     return Style(base.color, base.marker, linestyle)
 
 
