@@ -81,8 +81,12 @@ class Plan:
     hot_levels: tuple[str, ...] = ("high",)
 
 
-#: Every loop config, both readings of the DNN [21] of Fig. 7 included (the two
-#: ``dnn-rows-realtime-*`` runs add about 12 s on fig1 and 23 s on fig8 here).
+#: Every loop config: both readings of the DNN [21] of Fig. 7 (the two
+#: ``dnn-rows-realtime-*`` runs add about 12 s on fig1 and 23 s on fig8 here), and
+#: each QP solver on each formulation the settings table allows it (``<solver>`` on
+#: (10), ``<solver>-sparse`` on (9)), the optional ones (highs, qpalm, hpipm,
+#: qpoases) skipped with a note when not installed. The sparse forms and the
+#: optional solvers add about 4 min to fig1 + fig8 (most of it highs).
 ALL_CONFIGS = tuple(loop_compare.CONFIGS)
 PAPER_LOOP_CONFIGS = ("reference", "rnn-realtime")
 
@@ -117,7 +121,7 @@ QUICK = Plan(
         DumpPlan("experiment", every=1000, window="50-54", stop=0.06, sparse=True),
     ),
     loops=(
-        (("fig1",), ("reference", "rnn-realtime", "dnn-realtime-g100", "osqp")),
+        (("fig1",), ("reference", "rnn-realtime", "dnn-realtime-g100", "osqp", "osqp-sparse")),
         (("fig8-man", "fig8-mvn"), ("reference",)),
     ),
     repeats=1,
@@ -256,6 +260,11 @@ def run_all(config: AllConfig) -> int:
 
     start = time.perf_counter()
     say("[3/4] closed-loop comparison")
+    planned = {c for _, configs in plan.loops for c in configs}
+    for name, reason in loop_compare.installed_configs(
+        [loop_compare.CONFIGS[c] for c in sorted(planned)]
+    )[1]:
+        say(f"  skipping loop config {name}: {reason}")
     for names, configs in plan.loops:
         loop_compare.compare(
             [load_scenario(n) for n in names],
