@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 import qpsolvers
 
-from qpbench.loop.compare import CONFIGS, installed_configs
+from qpbench.errors import QPBenchError
+from qpbench.loop.compare import CONFIGS, installed_configs, read_summary
 from qpbench.loop.simulate import simulate
 from qpbench.loop.solver import LoopSolver
 from qpbench.model.robot import PANDA, THETA0
@@ -218,3 +219,20 @@ def test_missing_optional_solver_is_skipped_not_an_error(monkeypatch):
         ("hpipm-sparse", "solver hpipm not installed"),
         ("qpalm", "solver qpalm not installed"),
     ]
+
+
+def test_loop_command_notes_a_missing_solver_and_runs_the_rest(tmp_path, monkeypatch, capsys):
+    from qpbench.cli.app import build_parser
+
+    monkeypatch.setattr("qpbench.solvers.registry.is_installed", lambda name: name != "hpipm")
+    args = build_parser().parse_args(["loop", "fig1", "--configs", "quadprog-sparse"])
+    with pytest.raises(QPBenchError, match="unknown loop config"):  # (10) only in the table
+        args.func(args)
+    argv = ["loop", "fig1", "--configs", "hpipm-sparse", "osqp-sparse", "--stop", "0.05"]
+    args = build_parser().parse_args([*argv, "--out", str(tmp_path), "--no-progress"])
+    assert args.func(args) == 0
+    captured = capsys.readouterr()
+    assert "skipping config hpipm-sparse: solver hpipm not installed" in captured.err
+    summary = read_summary(tmp_path)
+    assert list(summary.config) == ["osqp-sparse"]
+    assert list(summary.formulation) == ["sparse"] and (summary.status == "ok").all()
