@@ -228,6 +228,9 @@ def test_loop_command_notes_a_missing_solver_and_runs_the_rest(tmp_path, monkeyp
     args = build_parser().parse_args(["loop", "fig1", "--configs", "quadprog-sparse"])
     with pytest.raises(QPBenchError, match="unknown loop config"):  # (10) only in the table
         args.func(args)
+    args = build_parser().parse_args(["loop", "fig1-man", "--configs", "osqp-sparse"])
+    with pytest.raises(QPBenchError, match="only RHC scenarios"):
+        args.func(args)
     argv = ["loop", "fig1", "--configs", "hpipm-sparse", "osqp-sparse", "--stop", "0.05"]
     args = build_parser().parse_args([*argv, "--out", str(tmp_path), "--no-progress"])
     assert args.func(args) == 0

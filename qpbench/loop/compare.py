@@ -461,6 +461,13 @@ def run_loops(config: LoopRunConfig) -> pd.DataFrame:
             f"unknown loop config(s) {', '.join(unknown)}; known: {', '.join(CONFIGS)}"
         )
     scenarios = [load_scenario(name) for name in config.scenarios]
+    sparse = [c for c in config.configs if CONFIGS[c].formulation == "sparse"]
+    not_rhc = [s.name for s in scenarios if s.scheme != "rhc"]
+    if sparse and not_rhc:
+        raise QPBenchError(
+            f"loop config(s) {', '.join(sparse)} hand the solver the sparse scheme (9), "
+            f"which only RHC scenarios have, not {', '.join(not_rhc)}"
+        )
     return compare(
         scenarios,
         [CONFIGS[c] for c in config.configs],
