@@ -76,6 +76,9 @@ class SolveTask:
         Convert P, G, A to CSC before the calls (not timed).
     time_limit
         Limit on each call, in s.
+    warm_up
+        Make the first call an untimed warm-up (False: every call is timed,
+        as qpbenchmark times its single call).
     """
 
     path: str
@@ -85,6 +88,7 @@ class SolveTask:
     repeats: int
     sparse: bool
     time_limit: float
+    warm_up: bool = True
 
 
 @dataclass
@@ -193,12 +197,15 @@ def _problem(state: dict[str, Any], path: str, sparse: bool) -> Any:
     """The instance at ``path`` (dense, or with CSC matrices), cached per path."""
     import scipy.sparse as spa
 
+    from qpbench.instances.dense_sets import read_mat_problem
     from qpbench.instances.load import load_problem
 
     if state.get("path") != path:
         state.clear()
         state["path"] = path
-        state["dense"] = load_problem(Path(path))  # a sparse (9) file is CSC already
+        # a sparse (9) file is CSC already; a .mat file is a Maros-Meszaros problem
+        read = read_mat_problem if path.endswith(".mat") else load_problem
+        state["dense"] = read(Path(path))
         state["dense"].check_constraints()
     if not sparse or spa.issparse(state["dense"].P):
         return state["dense"]
@@ -231,13 +238,13 @@ def _child_solve(
     problem = _problem(state, task.path, task.sparse)
     solve = _resolve(task.solver, functions)
     outcome = SolveOutcome(status="error")
-    for i in range(1 + task.repeats):
+    for i in range(task.repeats + task.warm_up):
         conn.send(("tick", i))
         initvals = None if task.initvals is None else task.initvals.copy()
         start = time.perf_counter()
         solution = solve(problem, initvals=initvals, verbose=False, **task.options)
         elapsed = time.perf_counter() - start
-        if i == 0:
+        if i == 0 and task.warm_up:
             if elapsed > task.time_limit:  # already a failure: do not repeat it
                 outcome.runtimes.append(elapsed)
                 break
@@ -377,6 +384,12 @@ class Worker:
                 self._conn.send(("stop", None))
             self._proc.join(timeout=2)
         self._kill()
+
+    def kill(self) -> None:
+        """Kill the child now; safe from another thread (its task comes back ``crashed``)."""
+        proc = self._proc
+        if proc is not None and proc.is_alive():
+            proc.kill()
 
     def ensure_started(self) -> list[str]:
         """Start the child if needed; return the solvers installed in it."""

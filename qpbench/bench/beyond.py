@@ -1,0 +1,379 @@
+"""``qpbench beyond``: every solver at every level on the dense Maros-Meszaros subset.
+
+The neural solvers were designed for the RHC QPs (10); this benchmark checks
+whether they hold up beyond them, on the public dense subset of Maros-Meszaros
+(62 problems, n and constraints ≤ 1000, :mod:`qpbench.instances.dense_sets`),
+beside every peer of the settings table (:data:`qpbench.solvers.settings.SOLVERS`)
+that takes a dense QP and is installed (hpipm needs the stage layout of the
+sparse scheme (9) and is skipped, as are solvers of a missing extra).
+
+Each (problem, solver, level) is one cold ``qpsolvers`` call, timed (no
+warm-up call, as in qpbenchmark), in a worker process (:mod:`.worker`) with a
+wall-clock limit: a crash, a hang or an error is a recorded failure. Success:
+status ``solved`` and the primal residual, dual residual and duality gap
+(:mod:`qpbench.solvers.kkt`, qpsolvers' definitions) all ≤ the level's ε.
+The options are the table's at each level, plus :data:`ITERATION_CAPS` for rnn
+and dnn (their default caps are sized for the RHC loop; here the time limit
+binds instead, as for the solvers that have their own time limit). Rows go to
+``OUT/beyond/results.csv`` (:mod:`.beyond_results`) as they finish; a rerun
+resumes. ``workers`` worker processes run side by side, one problem each at a
+time (each times its own solves: on a loaded machine they slow each other).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import qpsolvers
+
+from qpbench.bench import validity
+from qpbench.bench.beyond_results import BEYOND_DIR, RESULTS_FILE, BeyondStore
+from qpbench.bench.runner import RunSummary, SolverChoice, resolve_solvers, split_list
+from qpbench.bench.worker import SolveTask, Worker
+from qpbench.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, QPBenchError, one_line
+from qpbench.instances.dense_sets import DENSE_DIR, count_constraints, load_dense_set
+from qpbench.solvers import kkt
+from qpbench.solvers.settings import LEVELS, SOLVERS, SettingsLevel, custom_solver_info
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_TIME_LIMIT = 10.0  # s per solve
+#: Iteration caps of the neural solvers here (their defaults are sized for the RHC loop).
+ITERATION_CAPS: dict[str, dict[str, Any]] = {
+    "rnn": {"max_iter": 100_000},
+    "dnn": {"max_iter": 10**8},
+}
+
+
+def solver_options(solver: str, level: SettingsLevel, time_limit: float) -> dict[str, Any]:
+    """Options of ``solver`` at ``level`` here: the settings table's, plus the caps.
+
+    Parameters
+    ----------
+    solver
+        A name of :data:`~qpbench.solvers.settings.SOLVERS`, or a custom
+        solver's name (which gets ``eps_abs=ε, eps_rel=0``).
+    level
+        The settings level (e.g. ``LEVELS["mid"]``).
+    time_limit
+        Per-solve limit [s], for the solvers that have such an option.
+    """
+    info = SOLVERS.get(solver) or custom_solver_info(solver)
+    options = info.settings(level, time_limit)
+    options.update(ITERATION_CAPS.get(solver, {}))
+    return options
+
+
+@dataclass(frozen=True)
+class BeyondConfig:
+    """What ``qpbench beyond`` runs.
+
+    Attributes
+    ----------
+    problems
+        Folder of ``.mat`` files (the dense filter is applied to it).
+    out
+        Results directory; rows go to ``out/beyond/results.csv``.
+    levels
+        Settings levels.
+    solvers
+        Solver names (default: the whole settings table).
+    time_limit
+        Wall-clock limit per solve [s].
+    workers
+        Worker processes run side by side.
+    only
+        Run only these problems (default: all of the subset).
+    max_size
+        Run only the problems with ``n`` + constraints ≤ this (None: all).
+    progress
+        Show a progress bar.
+    """
+
+    problems: Path = DENSE_DIR
+    out: Path = Path("results")
+    levels: tuple[str, ...] = tuple(LEVELS)
+    solvers: tuple[str, ...] = tuple(SOLVERS)
+    time_limit: float = DEFAULT_TIME_LIMIT
+    workers: int = 1
+    only: tuple[str, ...] = ()
+    max_size: int | None = None
+    progress: bool = True
+
+    def command(self) -> str:
+        """The ``qpbench beyond`` command line of this config."""
+        parts = ["qpbench beyond", f"--out {self.out}"]
+        if Path(self.problems) != DENSE_DIR:
+            parts.append(f"--problems {self.problems}")
+        if tuple(self.levels) != tuple(LEVELS):
+            parts.append("--levels " + " ".join(self.levels))
+        if tuple(self.solvers) != tuple(SOLVERS):
+            parts.append("--solvers " + " ".join(self.solvers))
+        if self.time_limit != DEFAULT_TIME_LIMIT:
+            parts.append(f"--time-limit {self.time_limit:g}")
+        if self.workers != 1:
+            parts.append(f"--workers {self.workers}")
+        if self.only:
+            parts.append("--only " + " ".join(self.only))
+        if self.max_size is not None:
+            parts.append(f"--max-size {self.max_size}")
+        return " ".join(parts)
+
+
+@dataclass
+class BeyondSummary:
+    """What a run did, and its exit status."""
+
+    path: Path
+    problems: int = 0
+    seconds: float = 0.0
+    new_rows: Counter[str] = field(default_factory=Counter)
+    present_rows: int = 0
+    skipped_solvers: list[tuple[str, str]] = field(default_factory=list)
+    interrupted: bool = False
+    nothing_to_run: bool = False
+
+    @property
+    def exit_status(self) -> int:
+        """0 ok, 1 no requested solver could run, 130 interrupted."""
+        if self.interrupted:
+            return EXIT_INTERRUPTED
+        return EXIT_FAILED if self.nothing_to_run else EXIT_OK
+
+    def line(self) -> str:
+        """One-line human summary."""
+        total = sum(self.new_rows.values())
+        detail = ", ".join(f"{k} {v}" for k, v in sorted(self.new_rows.items())) or "none"
+        status = "interrupted" if self.interrupted else "done"
+        return (
+            f"qpbench beyond {status} in {self.seconds:.1f} s: {self.problems} problems, "
+            f"{total} new rows ({detail}), {self.present_rows} already present -> {self.path}"
+        )
+
+
+def _solvers(names: Sequence[str], summary: BeyondSummary) -> list[SolverChoice]:
+    """The requested solvers that take a dense QP and are installed (others noted)."""
+    noted = RunSummary()
+    choices = resolve_solvers(names, noted)  # unknown names: a usage error
+    summary.skipped_solvers += noted.skipped_solvers
+    out = []
+    for choice in choices:
+        if "condensed" not in choice.info.formulations:
+            summary.skipped_solvers.append(
+                (choice.name, "takes only the stage-structured sparse scheme (9)")
+            )
+        else:
+            out.append(choice)
+    return out
+
+
+@dataclass
+class _Problem:
+    name: str
+    path: Path
+    problem: qpsolvers.Problem
+    n: int
+    n_eq: int
+    n_ineq: int
+    size: int  # n + constraints (count_constraints)
+
+
+def _problems(config: BeyondConfig) -> list[_Problem]:
+    """The subset's problems, filtered by ``only`` and ``max_size``.
+
+    Raises
+    ------
+    QPBenchError
+        Missing folder, no file, an unreadable file, or an unknown ``only`` name.
+    """
+    loaded = load_dense_set(config.problems)
+    out = []
+    for name, problem in loaded:
+        n = int(problem.q.shape[0])
+        size = n + count_constraints(problem)
+        if config.only and name not in config.only:
+            continue
+        if config.max_size is not None and size > config.max_size:
+            continue
+        n_eq = 0 if problem.A is None else int(problem.A.shape[0])
+        n_ineq = 0 if problem.G is None else int(problem.G.shape[0])
+        out.append(
+            _Problem(name, Path(config.problems) / f"{name}.mat", problem, n, n_eq, n_ineq, size)
+        )
+    unknown = set(config.only) - {name for name, _ in loaded}
+    if unknown:
+        raise QPBenchError(
+            f"beyond: no such problem in {config.problems}: {', '.join(sorted(unknown))}"
+        )
+    return out
+
+
+def _row(p: _Problem, solver: SolverChoice, level: str, task: SolveTask, outcome: Any) -> dict:
+    metrics = kkt.kkt_metrics(p.problem, outcome.x, outcome.y, outcome.z, None, outcome.z_box)
+    tol = LEVELS[level].success_tol
+    residuals = (metrics.primal_residual, metrics.dual_residual, metrics.duality_gap)
+    return {
+        "problem": p.name,
+        "solver": solver.name,
+        "level": level,
+        "n": p.n,
+        "n_eq": p.n_eq,
+        "n_ineq": p.n_ineq,
+        "success_tol": tol,
+        "time_limit": task.time_limit,
+        "status": outcome.status,
+        "found": bool(outcome.found),
+        "success": outcome.status == "solved" and max(residuals) <= tol,
+        "runtime": outcome.runtime,
+        "primal_residual": metrics.primal_residual,
+        "dual_residual": metrics.dual_residual,
+        "duality_gap": metrics.duality_gap,
+        "iterations": outcome.iterations,
+        "error": one_line(outcome.error) if outcome.error else None,
+        "finished_at": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+
+
+def run_beyond(config: BeyondConfig) -> BeyondSummary:
+    """Run the benchmark; rows go to ``config.out/beyond/results.csv``.
+
+    Raises
+    ------
+    QPBenchError
+        Bad config, missing or unreadable problems, an unusable results folder.
+    """
+    from tqdm import tqdm
+
+    started = time.perf_counter()
+    folder = Path(config.out) / BEYOND_DIR
+    summary = BeyondSummary(path=folder / RESULTS_FILE)
+    if config.out.exists() and not config.out.is_dir():
+        raise QPBenchError(f"{config.out}: not a directory")
+    for level in config.levels:
+        if level not in LEVELS:
+            raise QPBenchError(f"beyond: unknown level {level!r} (known: {', '.join(LEVELS)})")
+    if not config.time_limit > 0 or config.workers < 1:
+        raise QPBenchError("beyond: the time limit must be > 0 s and workers >= 1")
+    problems = _problems(config)
+    summary.problems = len(problems)
+    solvers = _solvers(split_list(config.solvers), summary)
+    for name, reason in summary.skipped_solvers:
+        logger.info("beyond: %s skipped: %s", name, reason)
+    if not solvers:
+        summary.nothing_to_run = True
+        return summary
+    store = BeyondStore(folder)
+    try:
+        store.write_meta(
+            {
+                "command": config.command(),
+                "problems": str(config.problems),
+                "time_limit": config.time_limit,
+                "workers": config.workers,
+                "skipped_solvers": summary.skipped_solvers,
+            }
+        )
+        jobs: queue.Queue[tuple[_Problem, list[tuple[SolverChoice, str]]]] = queue.Queue()
+        n_tasks = 0
+        # largest problems first: the slowest jobs start early, the workers end together
+        for p in sorted(problems, key=lambda p: (-p.size, p.name)):
+            wanted = [(s, lv) for s in solvers for lv in config.levels]
+            todo = [(s, lv) for s, lv in wanted if not store.has((p.name, s.name, lv))]
+            summary.present_rows += len(wanted) - len(todo)
+            if todo:
+                jobs.put((p, todo))
+                n_tasks += len(todo)
+        bar = tqdm(
+            total=n_tasks,
+            desc="qpbench beyond",
+            unit="solve",
+            smoothing=0,
+            disable=None if config.progress else True,
+        )
+        _run_jobs(jobs, config, store, summary, bar)
+        bar.close()
+    finally:
+        store.close()
+    summary.seconds = time.perf_counter() - started
+    return summary
+
+
+def _run_jobs(
+    jobs: queue.Queue, config: BeyondConfig, store: BeyondStore, summary: BeyondSummary, bar: Any
+) -> None:
+    """Drain ``jobs`` with ``config.workers`` threads, each driving its own worker process."""
+    stop = threading.Event()
+    count_lock = threading.Lock()
+    workers = [Worker() for _ in range(min(config.workers, max(jobs.qsize(), 1)))]
+
+    failures: list[BaseException] = []
+
+    def drain(worker: Worker) -> None:
+        try:
+            _drain(worker)
+        except BaseException as exc:  # e.g. a full disk: stop everybody, raise it below
+            failures.append(exc)
+            stop.set()
+
+    def _drain(worker: Worker) -> None:
+        while not stop.is_set():
+            try:
+                p, todo = jobs.get_nowait()
+            except queue.Empty:
+                return
+            for solver, level in todo:
+                task = SolveTask(
+                    path=str(p.path),
+                    solver=solver.spec,
+                    options=solver_options(solver.name, LEVELS[level], config.time_limit),
+                    initvals=None,
+                    repeats=1,
+                    sparse=solver.info.sparse,
+                    time_limit=config.time_limit,
+                    warm_up=False,
+                )
+                outcome = validity.check_outcome(worker.solve(task), p.problem)
+                if stop.is_set():  # interrupted: this solve was cut short, not a result
+                    return
+                store.append(_row(p, solver, level, task, outcome))
+                with count_lock:
+                    summary.new_rows[outcome.status] += 1
+                    bar.update(1)
+                if outcome.status in ("error", "crashed", "timeout"):
+                    logger.info(
+                        "%s %s %s: %s (%s)",
+                        p.name,
+                        solver.name,
+                        level,
+                        outcome.status,
+                        outcome.error,
+                    )
+
+    threads = [threading.Thread(target=drain, args=(w,), daemon=True) for w in workers]
+    try:
+        for t in threads:
+            t.start()
+        while any(t.is_alive() for t in threads):
+            for t in threads:
+                t.join(0.2)
+    except KeyboardInterrupt:
+        summary.interrupted = True
+        stop.set()
+        for w in workers:
+            w.kill()  # a solve in flight comes back as crashed, and is not recorded
+        for t in threads:
+            t.join(10.0)
+    finally:
+        for w in workers:
+            w.close()
+    if failures:
+        raise failures[0]

@@ -1,0 +1,83 @@
+"""``qpbench beyond``: every solver and level on the dense Maros-Meszaros subset."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from qpbench.cli.common import positive_int, positive_seconds
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the subcommand."""
+    from qpbench.bench.beyond import DEFAULT_TIME_LIMIT
+    from qpbench.instances.dense_sets import DENSE_DIR
+    from qpbench.solvers.settings import LEVELS, SOLVERS
+
+    p = sub.add_parser(
+        "beyond",
+        help="the solvers beyond RHC: the dense Maros-Meszaros subset",
+        description="Run every solver at every settings level on the dense subset of "
+        "Maros-Meszaros (62 problems); rows go to OUT/beyond/results.csv.",
+    )
+    p.add_argument("--out", type=Path, default=Path("results"), help="results directory")
+    p.add_argument(
+        "--problems",
+        type=Path,
+        default=DENSE_DIR,
+        metavar="DIR",
+        help="folder of Maros-Meszaros .mat files (default: problems/maros_meszaros_dense)",
+    )
+    p.add_argument("--levels", nargs="+", default=list(LEVELS), metavar="L", help="settings levels")
+    p.add_argument(
+        "--solvers",
+        nargs="+",
+        default=list(SOLVERS),
+        metavar="S",
+        help="solvers (default: the settings table; not installed ones are skipped)",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=positive_seconds,
+        default=DEFAULT_TIME_LIMIT,
+        metavar="S",
+        help=f"limit on each solve, in s (default {DEFAULT_TIME_LIMIT:g})",
+    )
+    p.add_argument("--workers", type=positive_int, default=1, metavar="K", help="worker processes")
+    p.add_argument("--only", nargs="+", default=[], metavar="NAME", help="these problems only")
+    p.add_argument(
+        "--max-size",
+        type=positive_int,
+        metavar="K",
+        help="only the problems with n + constraints <= K",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Parse into a :class:`~qpbench.bench.beyond.BeyondConfig`, run, print the summary."""
+    from qpbench.bench.beyond import BeyondConfig, run_beyond
+    from qpbench.bench.runner import split_list
+
+    summary = run_beyond(
+        BeyondConfig(
+            problems=args.problems,
+            out=args.out,
+            levels=tuple(split_list(args.levels)),
+            solvers=tuple(split_list(args.solvers)),
+            time_limit=args.time_limit,
+            workers=args.workers,
+            only=tuple(split_list(args.only)),
+            max_size=args.max_size,
+            progress=not args.no_progress,
+        )
+    )
+    for name, reason in summary.skipped_solvers:
+        print(f"qpbench beyond: skipping solver {name}: {reason}", file=sys.stderr)
+    if summary.nothing_to_run:
+        print("qpbench beyond: no requested solver is installed", file=sys.stderr)
+    else:
+        print(summary.line())
+    return summary.exit_status
