@@ -1,27 +1,24 @@
-"""Dense QP test set beyond RHC: the dense subset of Maros-Meszaros.
+"""Dense QP test set beyond RHC: the dense subset of Maros-Meszaros, random dense QPs.
 
-Source: the ``.mat`` files in ``data/`` of
-https://github.com/qpsolvers/maros_meszaros_qpbenchmark (each holds ``P, q,
-A, l, u, n, m`` with ``l ≤ Ax ≤ u``, ``A = [C; I]`` — the last ``n`` rows are
-the box — and ±1e20 for infinity). They are not part of this repository: copy
-them from a checkout of that repository into a directory, e.g.::
+A quick standalone runner, one tolerance at a time (``qpbench beyond`` is the
+benchmark of record: every solver at every settings level, results table and
+report section). The problems come from qpbench's one loader,
+:mod:`qpbench.instances.dense_sets`: by default the 62 committed ``.mat`` files
+of ``problems/maros_meszaros_dense/`` (see its README), or another folder of
+Maros-Meszaros ``.mat`` files (the dense filter is applied to it), or
+``random:200,500,1000`` for random dense QPs::
 
-    git clone https://github.com/qpsolvers/maros_meszaros_qpbenchmark
-    python problems/dense_testset.py maros_meszaros_qpbenchmark/data
-
-The dense subset is the one of that benchmark (``maros_meszaros_dense.py``):
-at most 1000 variables and at most 1000 constraints, counted as its
-``count_constraints`` does (rows of ``G`` and ``A`` of the converted problem
-plus one per variable for the box). Conversion as in that benchmark: rows with
-``u - l < 1e-10`` become equalities, the others ``Cx ≤ u`` and ``-Cx ≤ -l``
-(infinite sides dropped).
+    python problems/dense_testset.py                       # the committed subset
+    python problems/dense_testset.py random:200,500,1000
 
 The runner solves each problem with each solver in a worker process, one
 problem at a time, and kills the worker of a solve that exceeds the time
 limit. A solve succeeds if the solver reports a solution whose primal
 residual, dual residual and duality gap (qpsolvers' definitions) are all
 below the tolerance. Runtimes are summarized by the shifted geometric mean
-(shift 10 s, a failure counted as the time limit), as qpbenchmark does.
+(shift 10 s, a failure counted as the time limit), as qpbenchmark does. The
+solver options are those of ``qpbench beyond``
+(:func:`qpbench.bench.beyond.solver_options`).
 """
 
 from __future__ import annotations
@@ -39,166 +36,38 @@ from typing import Any
 
 import numpy as np
 import qpsolvers
-import scipy.io as spio
+
+from qpbench.instances.dense_sets import (
+    DENSE_DIR,
+    count_constraints,
+    load_dense_set,
+    load_source,
+    random_dense_set,
+    read_mat_problem,
+)
 
 logger = logging.getLogger(__name__)
 
-INFINITY = 9e19  # entries beyond ±INFINITY are ±1e20, the set's infinity
-EQUALITY_GAP = 1e-10  # rows with u - l below this are equalities
 SHGEOM_SHIFT = 10.0  # s
 SOLVERS = ("rnn", "dnn", "daqp", "piqp", "proxqp", "osqp", "clarabel", "quadprog")
-
-
-def _dense(M: Any) -> np.ndarray:
-    if hasattr(M, "toarray"):
-        M = M.toarray()
-    return np.asarray(M, dtype=np.float64)
+__all__ = ["count_constraints", "load_dense_set", "load_source", "random_dense_set"]
 
 
 def load_problem(path: str | Path) -> tuple[str, qpsolvers.Problem]:
-    """Read one ``.mat`` file of the set into a dense qpsolvers problem.
-
-    Parameters
-    ----------
-    path :
-        A file with ``P, q, A, l, u, n, m`` (``l ≤ Ax ≤ u``, ``A = [C; I]``).
-
-    Returns
-    -------
-    name, problem :
-        The file's stem and ``min ½xᵀPx + qᵀx`` s.t. ``Gx ≤ h, Ax = b,
-        lb ≤ x ≤ ub``.
-    """
-    path = Path(path)
-    mat = spio.loadmat(str(path))
-    n = int(np.asarray(mat["n"]).reshape(-1)[0])
-    m = int(np.asarray(mat["m"]).reshape(-1)[0])
-    P = _dense(mat["P"])
-    P = 0.5 * (P + P.T)
-    q = np.asarray(mat["q"], dtype=np.float64).reshape(-1)
-    A = _dense(mat["A"])
-    lo = np.asarray(mat["l"], dtype=np.float64).reshape(-1).copy()
-    up = np.asarray(mat["u"], dtype=np.float64).reshape(-1).copy()
-    if A.shape != (m, n):
-        raise ValueError(f"{path}: A has shape {A.shape}, expected {(m, n)}")
-    lo[lo < -INFINITY] = -np.inf
-    up[up > INFINITY] = np.inf
-    lb, ub = lo[-n:], up[-n:]
-    C, lc, uc = A[:-n], lo[:-n], up[:-n]
-    eq = uc - lc < EQUALITY_GAP
-    G = np.vstack([C[~eq], -C[~eq]])
-    h = np.concatenate([uc[~eq], -lc[~eq]])
-    finite = h < np.inf
-    G, h = G[finite], h[finite]
-    Aeq, beq = C[eq], uc[eq]
-    problem = qpsolvers.Problem(
-        P,
-        q,
-        G if h.size else None,
-        h if h.size else None,
-        Aeq if beq.size else None,
-        beq if beq.size else None,
-        lb,
-        ub,
-    )
-    return path.stem, problem
-
-
-def count_constraints(problem: qpsolvers.Problem) -> int:
-    """Constraint count of the benchmark's dense filter (box counted once per variable)."""
-    m = 0
-    if problem.G is not None:
-        m += problem.G.shape[0]
-    if problem.A is not None:
-        m += problem.A.shape[0]
-    if problem.lb is not None:
-        m += problem.lb.shape[0]
-    return m
-
-
-def load_dense_set(
-    directory: str | Path, max_n: int = 1000, max_m: int = 1000
-) -> list[tuple[str, qpsolvers.Problem]]:
-    """The problems of ``directory/*.mat`` with ``n ≤ max_n`` and ``m ≤ max_m``.
-
-    Parameters
-    ----------
-    directory :
-        Directory holding the set's ``.mat`` files.
-    max_n, max_m :
-        Size limits of the dense subset (variables, constraints).
-
-    Returns
-    -------
-    :
-        ``(name, problem)`` pairs sorted by name.
-    """
-    out = []
-    for path in sorted(Path(directory).glob("*.mat")):
-        # the sizes are in the file: skip large problems without densifying them
-        sizes = spio.loadmat(str(path), variable_names=["n", "m"])
-        n = int(np.asarray(sizes["n"]).reshape(-1)[0])
-        if n > max_n:
-            continue
-        name, problem = load_problem(path)
-        if count_constraints(problem) <= max_m:
-            out.append((name, problem))
-    return out
-
-
-def random_dense_set(sizes: list[int], seed: int = 0) -> list[tuple[str, qpsolvers.Problem]]:
-    """Random dense strictly convex QPs with ``n`` variables, ``n`` inequalities
-    and ``n/10`` equalities (feasible by construction), one per size.
-
-    ``P = MMᵀ/n + 0.1 I`` with ``M`` standard normal; ``G, A`` standard normal;
-    ``h = G x₀ + U(0, 1)``, ``b = A x₀``. About half of the inequalities are
-    active at the solution.
-    """
-    out = []
-    for n in sizes:
-        rng = np.random.default_rng(seed + n)
-        M = rng.standard_normal((n, n))
-        x0 = rng.standard_normal(n)
-        A = rng.standard_normal((n // 10, n))
-        G = rng.standard_normal((n, n))
-        problem = qpsolvers.Problem(
-            M @ M.T / n + 0.1 * np.eye(n),
-            rng.standard_normal(n),
-            G,
-            G @ x0 + rng.uniform(0.0, 1.0, n),
-            A,
-            A @ x0,
-        )
-        out.append((f"RANDOM{n}", problem))
-    return out
-
-
-def load_source(source: str) -> list[tuple[str, qpsolvers.Problem]]:
-    """``random:200,500`` for :func:`random_dense_set`, else a directory for
-    :func:`load_dense_set`."""
-    if source.startswith("random:"):
-        return random_dense_set([int(v) for v in source[len("random:") :].split(",")])
-    return load_dense_set(source)
-
-
-#: Iteration caps of the neural solvers are sized for the RHC loop; on these
-#: larger problems the time limit binds instead, as for the other solvers.
-ITERATION_CAPS = {"rnn": 100_000, "dnn": 10**8}
+    """``(file stem, problem)`` of one ``.mat`` file (:func:`read_mat_problem`)."""
+    return Path(path).stem, read_mat_problem(path)
 
 
 def solver_settings(solver: str, eps: float, time_limit: float) -> dict[str, Any]:
-    """The benchmark's own options for an absolute tolerance ``eps``.
+    """The options of ``qpbench beyond`` for an absolute tolerance ``eps``.
 
-    The tolerance names come from qpbench's one settings table
-    (:data:`qpbench.solvers.settings.SOLVERS`), as in ``qpbench solve``.
+    ``rnn+scaled`` is ``rnn`` with ``scaling=10`` (Ruiz equilibration first).
     """
-    from qpbench.solvers.settings import SOLVERS as TABLE
+    from qpbench.bench.beyond import solver_options
     from qpbench.solvers.settings import SettingsLevel
 
     base, _, variant = solver.partition("+")
-    settings = TABLE[base].settings(SettingsLevel(f"eps={eps:g}", eps, eps), time_limit)
-    if base in ITERATION_CAPS:
-        settings["max_iter"] = ITERATION_CAPS[base]
+    settings = solver_options(base, SettingsLevel(f"eps={eps:g}", eps, eps), time_limit)
     if base == "rnn" and variant == "scaled":
         settings["scaling"] = 10  # Ruiz equilibration first
     return settings
@@ -333,8 +202,10 @@ def run_benchmark(
 
 
 def shgeom(values: np.ndarray, shift: float = SHGEOM_SHIFT) -> float:
-    """Shifted geometric mean ``exp(mean(log(v + sh))) - sh`` (http://plato.asu.edu/ftp/shgeom.html)."""
-    return float(np.exp(np.mean(np.log(np.asarray(values) + shift))) - shift)
+    """Shifted geometric mean ``exp(mean(log(v + sh))) - sh`` [s] (qpbench's report's)."""
+    from qpbench.report.stats import shifted_geometric_mean
+
+    return shifted_geometric_mean(np.asarray(values, dtype=float), shift)
 
 
 def summarize(results: list[Result], time_limit: float) -> dict[str, dict[str, float]]:
@@ -374,7 +245,11 @@ def main(argv: list[str] | None = None) -> None:
     """Command line: run the benchmark on a directory and log the summary."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "directory", help="directory with the set's .mat files, or random:200,500,1000"
+        "directory",
+        nargs="?",
+        default=str(DENSE_DIR),
+        help="folder of Maros-Meszaros .mat files (default: the committed dense subset), "
+        "or random:200,500,1000",
     )
     parser.add_argument("--solvers", default=",".join(SOLVERS))
     parser.add_argument("--eps", type=float, default=1e-6)

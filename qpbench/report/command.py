@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from qpbench.fileio import write_atomic
+from qpbench.report.beyond import section_beyond
 from qpbench.report.formulations import section_formulations
 from qpbench.report.glance import section_glance
 from qpbench.report.header import section_header
@@ -79,6 +80,9 @@ def write_report(
         body.append("## Figures\n\n" + "\n".join(w.parts))
     if sweeps := section_sweeps(dirs, out, with_figures):
         body.append(sweeps)
+    beyond, read = section_beyond(dirs, out, with_figures)
+    body.append(beyond)
+    inputs.files.extend(read)
     # The header comes last so that it lists every file read, records included.
     glance = section_glance(inputs.results, inputs.loop, shift)
     text = section_header(inputs, dirs, shift, glance, out) + "\n" + "\n".join(body)
