@@ -18,7 +18,9 @@ from pathlib import Path
 
 from qpbench import report
 from qpbench.bench import runner
+from qpbench.bench.beyond import BeyondConfig, run_beyond
 from qpbench.errors import EXIT_INTERRUPTED, QPBenchError
+from qpbench.instances.dense_sets import DENSE_DIR
 from qpbench.instances.dump import dump_scenario, parse_step_filter
 from qpbench.instances.format import MANIFEST
 from qpbench.instances.load import FORMULATIONS
@@ -27,7 +29,7 @@ from qpbench.loop import compare as loop_compare
 from qpbench.loop.solver import LoopSolver
 from qpbench.model.scenario import load_scenario
 from qpbench.solvers import warm_up
-from qpbench.solvers.settings import SOLVERS
+from qpbench.solvers.settings import LEVELS, SOLVERS
 
 logger = logging.getLogger(__name__)
 
@@ -79,6 +81,32 @@ class Plan:
     #: exactness and every peer's cost per step show; ``qpbench solve --start hot
     #: --settings ...`` runs the others (each level is ~40,000 rows here).
     hot_levels: tuple[str, ...] = ("high",)
+    #: The dense Maros-Meszaros benchmark (``qpbench beyond``) run here, or None.
+    beyond: BeyondPlan | None = None
+
+
+@dataclass(frozen=True)
+class BeyondPlan:
+    """Which part of ``qpbench beyond`` ``qpbench all`` runs (its time limit: 10 s).
+
+    Attributes
+    ----------
+    levels
+        Settings levels.
+    max_size
+        Only the problems with ``n`` + constraints ≤ this (None: all 62).
+    """
+
+    levels: tuple[str, ...] = tuple(LEVELS)
+    max_size: int | None = None
+
+
+#: Size (n + constraints) of the largest problem of the cheap part.
+BEYOND_CHEAP_SIZE = 300
+#: ``qpbench all --full``: every problem at every level.
+BEYOND_FULL = BeyondPlan()
+#: ``qpbench all``: the cheap part, a subset of the full run's rows (which resumes from it).
+BEYOND_CHEAP = BeyondPlan(levels=("high",), max_size=BEYOND_CHEAP_SIZE)
 
 
 #: Every loop config: both readings of the DNN [21] of Fig. 7 (the two
@@ -112,6 +140,7 @@ FULL = Plan(
     loop_stop=None,
     loop_time_limit=900.0,
     windows=(("fig1", 400, 459), ("fig8", 195, 254), ("experiment", 5000, 5059)),
+    beyond=BEYOND_CHEAP,
 )
 
 QUICK = Plan(
@@ -165,6 +194,9 @@ class AllConfig:
     cluster, workers
         ``local`` or a Dask scheduler address for the solve and loop stages
         (None: this process), and the local worker processes.
+    full
+        Run the whole dense Maros-Meszaros benchmark (:data:`BEYOND_FULL`)
+        rather than the plan's part of it.
     """
 
     plan: Plan
@@ -174,6 +206,7 @@ class AllConfig:
     say: Say = _quiet
     cluster: str | None = None
     workers: int | None = None
+    full: bool = False
 
 
 def run_dumps(plan: Plan, dumps: Path, progress: bool, say: Say = _quiet) -> list[Path]:
@@ -277,6 +310,26 @@ def run_all(config: AllConfig) -> int:
             workers=config.workers,
         )
     timings["loop"] = time.perf_counter() - start
+
+    beyond = BEYOND_FULL if config.full else plan.beyond
+    if beyond is not None and not DENSE_DIR.is_dir():
+        say(f"[+] beyond RHC skipped: no {DENSE_DIR} (a source checkout has it)")
+    elif beyond is not None:
+        start = time.perf_counter()
+        say("[+] beyond RHC: the dense Maros-Meszaros subset")
+        done = run_beyond(
+            BeyondConfig(
+                out=out,
+                levels=beyond.levels,
+                max_size=beyond.max_size,
+                workers=config.workers or 1,
+                progress=progress,
+            )
+        )
+        say("  " + done.line())
+        if done.exit_status == EXIT_INTERRUPTED:
+            return done.exit_status
+        timings["beyond"] = time.perf_counter() - start
 
     start = time.perf_counter()
     say("[4/4] writing the report")

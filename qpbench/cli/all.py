@@ -12,6 +12,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the subcommand."""
     p = sub.add_parser("all", help="dump, solve, loop and report in one go")
     p.add_argument("--quick", action="store_true", help="short runs: a first look")
+    p.add_argument(
+        "--full",
+        action="store_true",
+        help="the whole dense Maros-Meszaros benchmark (qpbench beyond: every problem "
+        "and level, about 40 min), not only its small problems at high",
+    )
     p.add_argument("--out", type=Path, default=Path("results"), help="results directory")
     p.add_argument("--report", type=Path, default=Path("reports"), help="report directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -34,5 +40,6 @@ def run(args: argparse.Namespace) -> int:
                 say=lambda line: print(line, flush=True),
                 cluster=address,
                 workers=args.workers,
+                full=args.full,
             )
         )

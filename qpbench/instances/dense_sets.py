@@ -21,7 +21,6 @@ This module is the one loader of the set: ``qpbench beyond``
 from __future__ import annotations
 
 import logging
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -56,8 +55,8 @@ def _read_mat(path: Path, keys: list[str] | None = None) -> dict:
         mat = spio.loadmat(str(path), variable_names=keys)
     except FileNotFoundError:
         raise InstanceError(path, "file not found") from None
-    except (ValueError, TypeError, OSError, EOFError, zlib.error, NotImplementedError) as exc:
-        raise InstanceError(path, f"unreadable .mat file: {exc}") from None
+    except Exception as exc:  # scipy raises anything on a corrupt file (IndexError, zlib.error...)
+        raise InstanceError(path, f"unreadable .mat file: {type(exc).__name__}: {exc}") from None
     missing = [k for k in keys or ("P", "q", "A", "l", "u", "n", "m") if k not in mat]
     if missing:
         raise InstanceError(path, f"missing variables {', '.join(missing)}")
