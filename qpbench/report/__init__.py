@@ -6,6 +6,9 @@ Each RESULTS directory may hold
   ``qpbench solve`` (:mod:`qpbench.bench.results`);
 - ``loop/summary.csv`` and ``loop/<scenario>/<config>.csv``: the closed-loop
   comparison of ``qpbench loop`` (:mod:`qpbench.loop.compare`).
+- ``beyond/results.csv``: the dense Maros-Meszaros benchmark of ``qpbench
+  beyond`` (:mod:`qpbench.bench.beyond`), shown in the section "Beyond RHC"
+  (:mod:`.beyond`).
 
 The report is written section by section, as qpbenchmark does: a title and a
 generated *At a glance* list (:mod:`.glance`: fastest solver per family at
