@@ -101,8 +101,10 @@ class BeyondPlan:
     max_size: int | None = None
 
 
-#: Size (n + constraints) of the largest problem of the cheap part.
-BEYOND_CHEAP_SIZE = 300
+#: Size (n + constraints) of the largest problem of the cheap part: the 16 problems up
+#: to it take 84 s at ``high`` with one worker on a loaded 2-core machine (those up to
+#: 300, 29 problems, would take minutes: dnn and rnn run into the 10 s limit there).
+BEYOND_CHEAP_SIZE = 100
 #: ``qpbench all --full``: every problem at every level.
 BEYOND_FULL = BeyondPlan()
 #: ``qpbench all``: the cheap part, a subset of the full run's rows (which resumes from it).
