@@ -16,7 +16,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--full",
         action="store_true",
         help="the whole dense Maros-Meszaros benchmark (qpbench beyond: every problem "
-        "and level, about 40 min), not only its small problems at high",
+        "and level, 34 min with --workers 2), not only its small problems at high",
     )
     p.add_argument("--out", type=Path, default=Path("results"), help="results directory")
     p.add_argument("--report", type=Path, default=Path("reports"), help="report directory")
