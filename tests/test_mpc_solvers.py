@@ -33,9 +33,10 @@ KKT_TOL = 1e-6
 SOLVER_NAMES = ("osqp", "clarabel", "piqp", "proxqp", "highs", "qpalm", "hpipm", "qpoases")
 #: HiGHS' QP solver on (9) ends some steps (experiment step 100 here; 1 of the 20
 #: steps 5000-5019) with "QP solver claims optimality, but with primal
-#: infeasibilities" of ~1e-4 and status "Solve error"; on (10) it passes.
+#: infeasibilities" of ~1e-4 and status "Solve error"; on (10) it passes. Not
+#: strict: highspy 1.16.1 solves this step, earlier releases did not.
 HIGHS_ON_9 = pytest.mark.xfail(
-    reason="HiGHS' QP solver: solve error on this step of (9)", strict=True
+    reason="HiGHS' QP solver: solve error on this step of (9)", strict=False
 )
 CASES = [
     pytest.param(

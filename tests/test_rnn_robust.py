@@ -28,6 +28,8 @@ def _clarabel(problem: qpsolvers.Problem) -> qpsolvers.Solution:
         ref = qpsolvers.solve_problem(
             problem, "clarabel", tol_gap_abs=1e-12, tol_gap_rel=0.0, tol_feas=1e-12
         )
+        if ref.x is None or not ref.is_optimal(1e-8):  # clarabel 0.11 fails some at 1e-12
+            ref = qpsolvers.solve_problem(problem, "piqp", eps_abs=1e-12, eps_rel=0.0)
     assert ref.x is not None and ref.is_optimal(1e-8)
     return ref
 
