@@ -88,6 +88,7 @@ from typing import Any
 import numpy as np
 import qpsolvers
 
+from ._blas import single_threaded_blas
 from ._dense import DenseQP, equilibrate, join_duals, residuals, split_duals, to_dense
 from ._rnn_kernel import (
     INFO_ALPHA_SUM,
@@ -419,6 +420,16 @@ def _run_realtime(
     return info, direction, t, substeps
 
 
+def _run(
+    qp: DenseQP, x: np.ndarray, lam: np.ndarray, mu: np.ndarray, st: RNNSettings
+) -> tuple[np.ndarray, np.ndarray, float, int]:
+    """Either mode: ``(info, direction, pseudo_time [s], substeps)``."""
+    if st.mode == "converged":
+        info, direction = _run_converged(qp, x, lam, mu, st)
+        return info, direction, info[INFO_ALPHA_SUM] / (2.0 * st.kappa * st.gamma), 0
+    return _run_realtime(qp, x, lam, mu, st)
+
+
 def rnn_solve_problem(
     problem: qpsolvers.Problem,
     initvals: np.ndarray | None = None,
@@ -459,12 +470,8 @@ def rnn_solve_problem(
     qp = to_dense(problem)
     x, lam, mu = _initial_state(qp, initvals, st)
     t_build = time.perf_counter()
-    if st.mode == "converged":
-        info, direction = _run_converged(qp, x, lam, mu, st)
-        pseudo_time = info[INFO_ALPHA_SUM] / (2.0 * st.kappa * st.gamma)
-        substeps = 0
-    else:
-        info, direction, pseudo_time, substeps = _run_realtime(qp, x, lam, mu, st)
+    with single_threaded_blas():
+        info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st)
     code = int(info[INFO_STATUS])
     status = "time_limit" if code == _TIME_LIMIT else _STATUS[code]
     converged_mode = st.mode == "converged"

@@ -1,0 +1,70 @@
+"""Single-threaded BLAS for the duration of a dense solve.
+
+The RNN kernel makes many small and medium BLAS/LAPACK calls per Newton step
+(matrix-vector products, Cholesky factors of a few hundred rows). OpenBLAS
+threads them by default; on a loaded machine (more runnable processes than
+cores) its worker threads wait for each other at every call and a Newton step
+can take a hundred times longer than on one thread. Like the other dense
+solvers of the benchmark (DAQP, PIQP, quadprog), the RNN therefore runs on one
+thread: :func:`single_threaded_blas` sets OpenBLAS' thread-local thread count
+(``openblas_set_num_threads_local``, OpenBLAS ≥ 0.3.27) of the calling thread
+to 1 and restores it afterwards. Without such an OpenBLAS loaded it does
+nothing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+
+logger = logging.getLogger(__name__)
+
+_SETTERS: list | None = None
+
+
+def _find_setters() -> list:
+    """``openblas_set_num_threads_local`` of every OpenBLAS mapped into the process."""
+    setters = []
+    try:
+        with open("/proc/self/maps") as f:
+            paths = {line.split()[-1] for line in f if "openblas" in line.lower()}
+    except OSError:
+        paths = set()
+    for path in sorted(paths):
+        if not path.startswith("/"):
+            continue
+        try:
+            fn = ctypes.CDLL(path).openblas_set_num_threads_local
+        except (OSError, AttributeError):
+            continue
+        fn.argtypes = [ctypes.c_int]
+        fn.restype = ctypes.c_int
+        setters.append(fn)
+    logger.debug("BLAS thread-count setters found: %d", len(setters))
+    return setters
+
+
+def _setters() -> list:
+    global _SETTERS
+    if _SETTERS is None:
+        import scipy.linalg.cython_blas  # noqa: F401  (the BLAS numba calls)
+
+        _SETTERS = _find_setters()
+    return _SETTERS
+
+
+class single_threaded_blas:  # noqa: N801 (used like a function, as a context manager)
+    """Context manager: one BLAS thread in the calling thread, restored on exit.
+
+    A few microseconds per use (one ctypes call per library on entry and on
+    exit).
+    """
+
+    __slots__ = ("_old",)
+
+    def __enter__(self) -> None:
+        self._old = [fn(1) for fn in _setters()]
+
+    def __exit__(self, *exc: object) -> None:
+        for fn, k in zip(_setters(), self._old, strict=True):
+            fn(k)
