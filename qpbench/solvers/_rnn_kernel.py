@@ -87,7 +87,9 @@ INFO_OUTER = 14  # ‖e(y)‖₂ of the unregularized error at the final state
 INFO_PHASE = 15  # converged mode: 0 plain Newton, 1 proximal loop (see rnn_prox)
 INFO_SUB_START = 16  # INFO_ITERS when the current proximal subproblem started
 INFO_SUB_OUTER0 = 17  # ‖e(ȳ)‖₂ at its start (-1 until measured)
-INFO_SIZE = 18
+INFO_SIGMA = 18  # proximal weight σ of the current subproblem (0 until phase 2 starts)
+INFO_SUB_GRAD0 = 19  # INFO_GRAD_STEPS when the current proximal subproblem started
+INFO_SIZE = 20
 
 _INV_SQRT2 = 1.0 / math.sqrt(2.0)
 _DROP = 1e-10  # rows with D_s ≤ _DROP·D̃_μ are eliminated (an inexact step)
@@ -97,8 +99,18 @@ _INNER_DECREASE = 0.2
 _INNER_TOL_MIN = 1e-12
 _INNER_TOL_MAX = 1e-2
 _MAX_INNER_ITERS = 50  # Newton steps per proximal subproblem (FBstab's max_inner_iters)
+# a subproblem is also done when its error has stagnated (_STALL_STEPS steps in a
+# row without halving) far below the outer error at its start: round-off floor
+_STALL_STEPS = 5
+_STALL_RATIO = 1e-3
 _CERT_TOL = 1e-8
 PHASE1_ITERS = 50  # Newton steps of phase 1 of rnn_prox before the proximal loop
+# adaptive proximal weight: a subproblem whose Newton steps fail the line search
+# (gradient fallback steps) is ill-conditioned at this σ; the next one uses a
+# larger σ, and σ returns towards the requested value after well-solved ones
+_SIGMA_UP = 10.0
+_SIGMA_DOWN = 0.1
+_SIGMA_MAX = 1e-4  # relative to max(1, max |P_jj|)
 
 
 @njit(cache=True)
@@ -788,7 +800,9 @@ def _newton_loop(
     False) or the primal, dual and gap residuals are below ``eps_p, eps_d,
     eps_g`` (``use_spec`` True); ``ST_SUBPROBLEM_DONE`` (only with ``σ > 0``)
     when ``‖e_σ‖₂ ≤ inner_tol`` and ``‖e(y)‖₂`` is below its value at the
-    start, or ``‖e_σ‖₂ ≤ 1e-12``, or after ``_MAX_INNER_ITERS`` steps;
+    start, or ``‖e_σ‖₂ ≤ 1e-12``, or ``‖e_σ‖₂`` has stagnated (not halved
+    in ``_STALL_STEPS`` steps) below ``_STALL_RATIO`` times ``‖e(ȳ)‖₂``
+    (its round-off floor), or after ``_MAX_INNER_ITERS`` steps;
     ``ST_MAX_ITER`` when ``info[INFO_ITERS]`` reaches ``max_iter``;
     ``ST_STALLED`` or ``ST_NONFINITE`` otherwise, and with ``strict`` also
     ``ST_STALLED`` as soon as a Schur complement needs a regularization or
@@ -810,6 +824,8 @@ def _newton_loop(
     dx, dlam, dmu, _ = step
     # a proximal subproblem may span several calls (resumed solves)
     start = info[INFO_SUB_START]
+    prev_ei = math.inf
+    slow = 0
     while True:
         merit, e_inf, prim, dual, gap, outer = _residuals(
             qp, y, ybar, sigma, target, live, eta, res, unscale
@@ -829,9 +845,12 @@ def _newton_loop(
             break
         if sigma > 0.0:
             ei = math.sqrt(2.0 * merit)
+            slow = slow + 1 if ei > 0.5 * prev_ei else 0
+            prev_ei = ei
             if (
                 (ei <= inner_tol and outer < outer0)
                 or ei <= _INNER_TOL_MIN
+                or (slow >= _STALL_STEPS and ei <= _STALL_RATIO * outer0)
                 or info[INFO_ITERS] - start >= _MAX_INNER_ITERS
             ):
                 status = ST_SUBPROBLEM_DONE
@@ -955,7 +974,12 @@ def rnn_prox(
         A copy of the initial ``y``; the proximal centre in phase 2 (updated
         in place).
     sigma :
-        Proximal weight σ > 0 of phase 2.
+        Proximal weight σ > 0 of phase 2 (same units as ``P``): the value of
+        the first subproblem and the floor of the adaptive weight
+        (``info[INFO_SIGMA]``). A subproblem that needed gradient fallback
+        steps multiplies it by ``_SIGMA_UP`` for the next one (up to
+        ``_SIGMA_MAX·max(1, max_j P_jj)``); one solved to its inner tolerance
+        without them by ``_SIGMA_DOWN`` (down to ``sigma``).
     eta :
         η of φ_η.
     eps :
@@ -1001,10 +1025,18 @@ def rnn_prox(
         info[INFO_PHASE] = 1.0
         info[INFO_SUB_START] = info[INFO_ITERS]
         info[INFO_SUB_OUTER0] = -1.0
+        info[INFO_SUB_GRAD0] = info[INFO_GRAD_STEPS]
         x[:] = xb
         lam[:] = lb
         mu[:] = mb
-    info[INFO_REG_P] = _factor_p(P, sigma, cache)
+    if info[INFO_SIGMA] == 0.0:
+        info[INFO_SIGMA] = sigma
+    sig = info[INFO_SIGMA]
+    p_scale = 1.0
+    for j in range(n):
+        p_scale = max(p_scale, abs(P[j, j]))
+    sigma_max = max(sigma, _SIGMA_MAX * p_scale)
+    info[INFO_REG_P] = _factor_p(P, sig, cache)
     _start_call(A, G, cache)
     norms = data_norms(P, q, A, b, G, h)
     inner_tol = info[INFO_INNER_TOL]
@@ -1014,7 +1046,7 @@ def rnn_prox(
         tols = (0.0, eps_p, eps_d, eps_g, True, inner_tol, False)
         before = info[INFO_ITERS]
         status = _newton_loop(
-            qp, y, ybar, sigma, zeros, live, eta, tols, max_iter, info, dir_out, cache, unscale
+            qp, y, ybar, sig, zeros, live, eta, tols, max_iter, info, dir_out, cache, unscale
         )
         if status != ST_SUBPROBLEM_DONE:
             break
@@ -1039,7 +1071,19 @@ def rnn_prox(
         xb[:] = x
         lb[:] = lam
         mb[:] = mu
+        capped = info[INFO_ITERS] - info[INFO_SUB_START] >= _MAX_INNER_ITERS
+        new_sig = sig
+        if info[INFO_GRAD_STEPS] > info[INFO_SUB_GRAD0]:
+            new_sig = min(sig * _SIGMA_UP, sigma_max)
+        elif not capped:
+            new_sig = max(sig * _SIGMA_DOWN, sigma)
+        if new_sig != sig:
+            sig = new_sig
+            info[INFO_SIGMA] = sig
+            info[INFO_REG_P] = _factor_p(P, sig, cache)
+            _start_call(A, G, cache)
         info[INFO_SUB_START] = info[INFO_ITERS]
         info[INFO_SUB_OUTER0] = -1.0
+        info[INFO_SUB_GRAD0] = info[INFO_GRAD_STEPS]
         inner_tol = max(_INNER_TOL_MIN, min(inner_tol * _INNER_DECREASE, info[INFO_OUTER]))
     info[INFO_INNER_TOL] = inner_tol
