@@ -111,6 +111,7 @@ PHASE1_ITERS = 50  # Newton steps of phase 1 of rnn_prox before the proximal loo
 _SIGMA_UP = 10.0
 _SIGMA_DOWN = 0.1
 _SIGMA_MAX = 1e-4  # relative to max(1, max |P_jj|)
+_SIGMA_MIN = 1e-2  # relative to the requested σ
 
 
 @njit(cache=True)
@@ -975,11 +976,13 @@ def rnn_prox(
         in place).
     sigma :
         Proximal weight σ > 0 of phase 2 (same units as ``P``): the value of
-        the first subproblem and the floor of the adaptive weight
+        the first subproblem and the reference of the adaptive weight
         (``info[INFO_SIGMA]``). A subproblem that needed gradient fallback
         steps multiplies it by ``_SIGMA_UP`` for the next one (up to
-        ``_SIGMA_MAX·max(1, max_j P_jj)``); one solved to its inner tolerance
-        without them by ``_SIGMA_DOWN`` (down to ``sigma``).
+        ``_SIGMA_MAX·max(1, max_j P_jj)``); one solved without them (and
+        before the inner step cap) by ``_SIGMA_DOWN``, down to
+        ``_SIGMA_MIN·sigma`` (larger proximal steps where the multipliers are
+        large and far from the start).
     eta :
         η of φ_η.
     eps :
@@ -1076,7 +1079,7 @@ def rnn_prox(
         if info[INFO_GRAD_STEPS] > info[INFO_SUB_GRAD0]:
             new_sig = min(sig * _SIGMA_UP, sigma_max)
         elif not capped:
-            new_sig = max(sig * _SIGMA_DOWN, sigma)
+            new_sig = max(sig * _SIGMA_DOWN, _SIGMA_MIN * sigma)
         if new_sig != sig:
             sig = new_sig
             info[INFO_SIGMA] = sig
