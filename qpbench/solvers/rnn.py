@@ -35,9 +35,11 @@ Two modes (setting ``mode``):
        (https://github.com/dliaomcp/fbstab): from the initial state, each
        outer iteration solves the regularized system ``e_σ(y; ȳ) = 0``
        (``σ(x - x̄)`` added to ``e1``, ``-σ(λ - λ̄)`` to ``e2`` and
-       ``σ(μ - μ̄)`` to the slack in ``e3``, ``σ = sigma``, default 1e-8)
-       by the same damped Newton method (gradient steps ``-Sᵀe`` as a
-       fallback), then sets ``ȳ ← y``. The regularized system has a unique
+       ``σ(μ - μ̄)`` to the slack in ``e3``; σ starts at ``sigma``, default
+       1e-8, and adapts: ×10 after a subproblem whose Newton steps failed the
+       line search, ×0.1 after a well-solved one, within ``[1e-2·sigma,
+       1e-4·max(1, max P_jj)]``) by the same damped Newton method (gradient
+       steps ``-Sᵀe`` as a fallback), then sets ``ȳ ← y``. The regularized system has a unique
        root for every convex QP, so this converges for a semidefinite ``P``
        (LPs included), dependent or zero rows and non-unique multipliers. On
        an infeasible or unbounded problem the iterates diverge and their
@@ -71,6 +73,9 @@ Two modes (setting ``mode``):
     infeasible problem shows as a window that cannot be followed
     (``stalled``) or, where the final state or step is one, as a
     certificate.
+
+Both modes run with one BLAS thread (:mod:`._blas`): a Newton step makes many
+small BLAS/LAPACK calls, which OpenBLAS' threads slow down on a loaded machine.
 
 Warm start (both modes): ``initvals`` gives ``x``, settings ``init_y`` and
 ``init_z`` (and ``init_z_box``) give ``λ`` and ``μ`` in qpsolvers' sign and
@@ -186,8 +191,9 @@ class RNNSettings:
     window : pseudo-time integrated per call in real-time mode, s (the
         sampling interval τ).
     max_substeps : maximum number of window halvings in real-time mode.
-    sigma : proximal weight σ of the second phase of the converged mode
-        (same units as ``P``).
+    sigma : initial proximal weight σ of the second phase of the converged
+        mode (same units as ``P``; adapted per subproblem, see the module
+        docstring).
     scaling : number of Ruiz equilibration iterations applied before a
         converged-mode solve (0: none; the residuals are always those of the
         problem as given). Worth it on badly scaled data; the RHC QPs are
