@@ -74,8 +74,9 @@ Two modes (setting ``mode``):
     (``stalled``) or, where the final state or step is one, as a
     certificate.
 
-Both modes run with one BLAS thread (:mod:`._blas`): a Newton step makes many
-small BLAS/LAPACK calls, which OpenBLAS' threads slow down on a loaded machine.
+Both modes run with one BLAS thread (:mod:`._blas`) on all but small problems:
+a Newton step makes many small BLAS/LAPACK calls, which OpenBLAS' threads slow
+down on a loaded machine.
 
 Warm start (both modes): ``initvals`` gives ``x``, settings ``init_y`` and
 ``init_z`` (and ``init_z_box``) give ``λ`` and ``μ`` in qpsolvers' sign and
@@ -426,6 +427,14 @@ def _run_realtime(
     return info, direction, t, substeps
 
 
+#: Problems with at least this many variables, or this many entries in
+#: ``[A; G]``, run with one BLAS thread (:mod:`._blas`). Smaller ones (the RHC
+#: QPs, solved in about 0.1 ms) skip the switch, whose few microseconds would
+#: show in their solve time.
+_SINGLE_THREAD_N = 64
+_SINGLE_THREAD_NM = 16_384
+
+
 def _run(
     qp: DenseQP, x: np.ndarray, lam: np.ndarray, mu: np.ndarray, st: RNNSettings
 ) -> tuple[np.ndarray, np.ndarray, float, int]:
@@ -476,7 +485,11 @@ def rnn_solve_problem(
     qp = to_dense(problem)
     x, lam, mu = _initial_state(qp, initvals, st)
     t_build = time.perf_counter()
-    with single_threaded_blas():
+    m = qp.b.shape[0] + qp.h.shape[0]
+    if qp.n >= _SINGLE_THREAD_N or qp.n * m >= _SINGLE_THREAD_NM:
+        with single_threaded_blas():
+            info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st)
+    else:
         info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st)
     code = int(info[INFO_STATUS])
     status = "time_limit" if code == _TIME_LIMIT else _STATUS[code]
