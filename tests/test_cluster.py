@@ -117,7 +117,7 @@ def test_local_cluster_gives_the_serial_rows(
     assert sum(summary.new_rows.values()) == len(rows)
     keys = _journal_keys(tmp_path)
     assert len(keys) == len(set(keys))
-    # the references were cached by the client, one per instance
+    # the references were cached (by the workers, which see the folder), one per instance
     assert len(list((tmp_path / "references" / "fig8").glob("*.npz"))) == N_INSTANCES
 
 

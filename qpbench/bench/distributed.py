@@ -35,7 +35,8 @@ written as ``crashed`` with the reason, never dropped.
 Instance files are read by the workers at the path the client found them:
 the dump directories must be visible at the same path on every worker. The
 reference cache ``RESULTS/references/`` is read by the workers if they see it
-(a reference found there is not recomputed) and written by the client only.
+(a reference found there is not recomputed); a new reference is written by the
+worker that computed it if it sees the results folder, else by the client.
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ import time
 from collections import OrderedDict, defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 from qpbench import cluster as dask_cluster
@@ -194,13 +196,19 @@ def _task_reference(
     settings: TaskSettings,
     known: reference_cache.CachedReference | None,
 ) -> tuple[reference_cache.CachedReference, bool]:
-    """The reference from the client, the cache, or a new solve (then True)."""
+    """The reference from the client, the cache, or a new solve.
+
+    A new reference is written to the cache here when this worker sees the
+    results folder (a local cluster, a shared file system: the writes are
+    atomic, so workers never see each other's half-written files); the second
+    value is then False. Otherwise it is True, and the client writes it.
+    """
     if known is not None:
         return known, False
     cached = reference_cache.load_cached(settings.out, inst.ref.name, inst.sha256)
     if cached is not None:
         return cached, False
-    # As runner._reference, but the client writes the cache.
+    # As runner._reference; the cache is written here or by the client.
     try:
         raw = worker.reference(str(inst.ref.path), settings.reference_time_limit)
         ref = reference_cache.judge(problem, raw)
@@ -208,6 +216,9 @@ def _task_reference(
         ref = reference_cache.judge(problem, None, note=f"reference failed: {exc}")
     if not ref.accepted:
         logger.info("%s: no accepted reference (%s)", inst.ref.name, ref.note)
+    if Path(settings.out).is_dir():
+        reference_cache.store_cached(Path(settings.out), inst.ref.name, inst.sha256, ref)
+        return ref, False
     return ref, True
 
 
