@@ -55,7 +55,8 @@ class Controller(Protocol):
 
 
 class _HorizonReference:
-    """The desired positions over the prediction horizon, shared by both RHC forms.
+    """What both RHC forms share: the desired positions over the horizon, and the
+    QP of each step and its metadata from the subclass's ``builder``.
 
     Parameters
     ----------
@@ -66,6 +67,7 @@ class _HorizonReference:
     """
 
     scheme = "rhc"
+    builder: RHCBuilder | SparseRHCBuilder
 
     def __init__(self, scenario: Scenario, trajectory: Trajectory) -> None:
         self.tau = scenario.tau
@@ -78,6 +80,14 @@ class _HorizonReference:
         if self._last is None or self._last[0] != k:
             self._last = (k, self.trajectory.position((k + self._offsets) * self.tau))
         return self._last[1]
+
+    def problem(self, k: int, theta: Array, u_prev: Array) -> Problem:
+        """The QP at step ``k``: (10) or, for the sparse form, (9) uncondensed."""
+        return self.builder.build(theta, u_prev, self.reference(k))
+
+    def metadata(self, k: int, theta: Array, u_prev: Array) -> dict[str, np.ndarray]:
+        """Instance metadata (`problems/README.md`), the same for both forms."""
+        return self.builder.metadata(theta, u_prev, self.reference(k))
 
 
 class RHCController(_HorizonReference):
@@ -98,14 +108,6 @@ class RHCController(_HorizonReference):
     def __init__(self, scenario: Scenario, trajectory: Trajectory, robot: Robot = PANDA):
         super().__init__(scenario, trajectory)
         self.builder = RHCBuilder(RHCSettings.from_scenario(scenario, robot.limits), robot)
-
-    def problem(self, k: int, theta: Array, u_prev: Array) -> Problem:
-        """The QP (10) at step ``k``."""
-        return self.builder.build(theta, u_prev, self.reference(k))
-
-    def metadata(self, k: int, theta: Array, u_prev: Array) -> dict[str, np.ndarray]:
-        """Instance metadata (`problems/README.md`)."""
-        return self.builder.metadata(theta, u_prev, self.reference(k))
 
     def relaxed(self, problem: Problem) -> Problem | None:
         """QP (10) without the terminal constraint (9e)."""
@@ -143,14 +145,6 @@ class SparseRHCController(_HorizonReference):
         self.builder = SparseRHCBuilder(RHCSettings.from_scenario(scenario, robot.limits), robot)
         #: z indices of Δu(k|k), joint by joint: the first column of ΔŨ.
         self._first = self.builder.du_index[:: self.builder.settings.Nu].copy()
-
-    def problem(self, k: int, theta: Array, u_prev: Array) -> SparseProblem:
-        """The uncondensed QP (9) at step ``k``."""
-        return self.builder.build(theta, u_prev, self.reference(k))
-
-    def metadata(self, k: int, theta: Array, u_prev: Array) -> dict[str, np.ndarray]:
-        """Instance metadata (`problems/README.md`), the same as the condensed form's."""
-        return self.builder.metadata(theta, u_prev, self.reference(k))
 
     def relaxed(self, problem: Problem) -> Problem | None:
         """QP (9) without the terminal constraint (9e); the dynamics rows stay."""
