@@ -113,6 +113,31 @@ class Cluster:
         return len(self.client.scheduler_info(n_workers=-1).get("workers", {}))
 
 
+#: Dask settings for a local cluster: its diagnostics sample every 1-100 ms, and on a
+#: machine whose cores all run solves that CPU is taken from the timed solves. An idle
+#: 2-worker cluster used 13 % of a core with the defaults and 2.5 % with these
+#: (psutil CPU times over 20 s); none of them changes how tasks are scheduled.
+QUIET_DASK: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,  # statistical profiler, every 10 ms
+    "distributed.admin.system-monitor.gil.enabled": False,  # GIL polling, every 1 ms
+    "distributed.admin.tick.interval": "500ms",  # event-loop health check, 20 ms
+    "distributed.admin.tick.limit": "30s",  # (warn only on long blocks)
+    "distributed.admin.system-monitor.interval": "2s",  # CPU/memory/net sample, 500 ms
+    "distributed.admin.system-monitor.disk": False,  # host-wide disk counters
+    "distributed.worker.memory.monitor-interval": "1s",  # nanny memory check, 100 ms
+    "distributed.client.scheduler-info-interval": "5s",  # client refresh, 2 s
+    "distributed.deploy.cluster-repr-interval": "5s",  # widget refresh, 500 ms
+}
+
+
+def _dask_env(settings: dict[str, Any]) -> dict[str, str]:
+    """``settings`` as ``DASK_…`` environment variables (for worker processes)."""
+    return {
+        "DASK_" + key.upper().replace(".", "__").replace("-", "_"): str(value)
+        for key, value in settings.items()
+    }
+
+
 def _start_local(workers: int | None) -> Any:
     import dask
     from dask.distributed import LocalCluster
@@ -122,9 +147,7 @@ def _start_local(workers: int | None) -> Any:
         {
             "distributed.worker.daemon": False,
             "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
-            # Diagnostics that sample every 1-10 ms: CPU taken from the timed solves.
-            "distributed.worker.profile.enabled": False,
-            "distributed.admin.system-monitor.gil.enabled": False,
+            **QUIET_DASK,
         }
     ):
         return LocalCluster(
@@ -143,8 +166,7 @@ def _worker_env() -> dict[str, str]:
         "OMP_NUM_THREADS": "1",
         "OPENBLAS_NUM_THREADS": "1",
         "MKL_NUM_THREADS": "1",
-        "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False",
-        "DASK_DISTRIBUTED__ADMIN__SYSTEM_MONITOR__GIL__ENABLED": "False",
+        **_dask_env(QUIET_DASK),
         "DASK_LOGGING__DISTRIBUTED": logging.getLevelName(
             max(logging.WARNING, logging.getLogger().level)
         ).lower(),
@@ -177,15 +199,19 @@ def open_cluster(spec: str, workers: int | None = None) -> Iterator[Cluster]:
     # Dask logs every connection at INFO; show that only with -v.
     logging.getLogger("distributed").setLevel(max(logging.WARNING, logging.getLogger().level))
 
+    import dask
+
     local = None
     try:
         if spec == LOCAL:
             local = _start_local(workers)
-            client = Client(local)
+            with dask.config.set(QUIET_DASK):
+                client = Client(local)
             address = local.scheduler_address
         else:
             try:
-                client = Client(spec, timeout=CONNECT_TIMEOUT)
+                with dask.config.set(QUIET_DASK):
+                    client = Client(spec, timeout=CONNECT_TIMEOUT)
             except (OSError, TimeoutError) as exc:
                 raise ClusterError(f"cannot reach the Dask scheduler at {spec}: {exc}") from None
             address = spec

@@ -33,19 +33,29 @@ every solver and are judged apart.
 
 from __future__ import annotations
 
-from qpbench.report.command import ReportConfig, build_report, write_report
-from qpbench.report.inputs import Inputs, ReportError, load_inputs
-from qpbench.report.stats import SHIFT, add_effective_runtime, shifted_geometric_mean, solver_stats
+import importlib
+from typing import Any
 
-__all__ = [
-    "SHIFT",
-    "Inputs",
-    "ReportConfig",
-    "ReportError",
-    "add_effective_runtime",
-    "build_report",
-    "load_inputs",
-    "shifted_geometric_mean",
-    "solver_stats",
-    "write_report",
-]
+#: Where each public name lives. They are imported on first use (PEP 562), so that
+#: ``qpbench.report.stats`` (the CLI's defaults) does not pull in matplotlib.
+_PUBLIC = {
+    "SHIFT": "stats",
+    "Inputs": "inputs",
+    "ReportConfig": "command",
+    "ReportError": "inputs",
+    "add_effective_runtime": "stats",
+    "build_report": "command",
+    "load_inputs": "inputs",
+    "shifted_geometric_mean": "stats",
+    "solver_stats": "stats",
+    "write_report": "command",
+}
+
+__all__ = sorted(_PUBLIC)
+
+
+def __getattr__(name: str) -> Any:
+    module = _PUBLIC.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{module}"), name)
