@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ import scipy.io as spio
 
 from qpbench.bench.beyond import BeyondConfig, run_beyond
 from qpbench.bench.beyond_results import COLUMNS, read_results
+from qpbench.errors import QPBenchError
 from qpbench.instances.dense_sets import DENSE_DIR, load_dense_set, read_mat_problem
 from qpbench.report.beyond import section_beyond
 
@@ -107,6 +109,11 @@ def test_runner_records_failures_and_resumes(tmp_path: Path) -> None:
     rows = _csv_rows(path)
     keys = [(r["problem"], r["solver"], r["level"]) for r in rows]
     assert len(keys) == len(set(keys)) == 9
+
+    # rows at another time limit are not resumed as if they were comparable
+    with pytest.raises(QPBenchError, match=r"time limit of 0\.5 s, not 2 s"):
+        run_beyond(replace(config, time_limit=2.0))
+    assert len(_csv_rows(path)) == 9  # nothing lost
 
 
 def _synthetic(path: Path) -> None:

@@ -273,6 +273,12 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
         return summary
     store = BeyondStore(folder)
     try:
+        other = sorted(t for t in store.time_limits if float(t) != config.time_limit)
+        if other:
+            raise QPBenchError(
+                f"{store.path}: holds rows at a time limit of {', '.join(other)} s, not "
+                f"{config.time_limit:g} s; rerun with that --time-limit or another --out"
+            )
         store.write_meta(
             {
                 "command": config.command(),

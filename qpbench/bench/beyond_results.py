@@ -159,6 +159,8 @@ class BeyondStore:
             self._lock.release()
             raise
         self.keys = {tuple(row[k] for k in KEY) for row in rows}
+        #: The time limits (s) of the stored rows, as written.
+        self.time_limits = {row["time_limit"] for row in rows if row.get("time_limit")}
         self.n_existing = len(rows)
         self._mutex = threading.Lock()
 

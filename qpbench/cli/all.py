@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
+from qpbench.cli.common import add_results_options
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -18,9 +19,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the whole dense Maros-Meszaros benchmark (qpbench beyond: every problem "
         "and level, 34 min with --workers 2), not only its small problems at high",
     )
-    p.add_argument("--out", type=Path, default=Path("results"), help="results directory")
+    add_results_options(p, bars="bars")
     p.add_argument("--report", type=Path, default=Path("reports"), help="report directory")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_cluster_arguments(p)
     p.set_defaults(func=run)
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from qpbench.cli.common import positive_int, positive_seconds
+from qpbench.cli.common import add_results_options, add_time_limit_option, positive_int
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -21,7 +21,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Run every solver at every settings level on the dense subset of "
         "Maros-Meszaros (62 problems); rows go to OUT/beyond/results.csv.",
     )
-    p.add_argument("--out", type=Path, default=Path("results"), help="results directory")
+    add_results_options(p)
     p.add_argument(
         "--problems",
         type=Path,
@@ -37,13 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="solvers (default: the settings table; not installed ones are skipped)",
     )
-    p.add_argument(
-        "--time-limit",
-        type=positive_seconds,
-        default=DEFAULT_TIME_LIMIT,
-        metavar="S",
-        help=f"limit on each solve, in s (default {DEFAULT_TIME_LIMIT:g})",
-    )
+    add_time_limit_option(p, DEFAULT_TIME_LIMIT, "solve")
     p.add_argument("--workers", type=positive_int, default=1, metavar="K", help="worker processes")
     p.add_argument("--only", nargs="+", default=[], metavar="NAME", help="these problems only")
     p.add_argument(
@@ -52,7 +46,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="K",
         help="only the problems with n + constraints <= K",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 

@@ -1,4 +1,4 @@
-"""Helpers shared by the subcommand modules: settings parsing, solver checks."""
+"""Helpers shared by the subcommand modules: options, settings parsing, solver checks."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import argparse
 import ast
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from qpbench.errors import QPBenchError
@@ -50,6 +51,34 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
     return value
+
+
+def add_results_options(p: argparse.ArgumentParser, bars: str = "bar") -> None:
+    """``--out`` (the results directory) and ``--no-progress``."""
+    p.add_argument("--out", type=Path, default=Path("results"), help="results directory")
+    p.add_argument("--no-progress", action="store_true", help=f"no progress {bars}")
+
+
+def add_time_limit_option(p: argparse.ArgumentParser, default: float, what: str) -> None:
+    """``--time-limit S``: a limit in s on each ``what`` (e.g. "solver call")."""
+    p.add_argument(
+        "--time-limit",
+        type=positive_seconds,
+        default=default,
+        metavar="S",
+        help=f"limit on each {what}, in s (default {default:g})",
+    )
+
+
+def add_closed_loop_options(p: argparse.ArgumentParser) -> None:
+    """Closed-loop run options (``loop``, ``sweep``): ``--stop``, ``--time-limit``, ``--force``."""
+    from qpbench.loop.compare import RUN_TIME_LIMIT
+
+    p.add_argument(
+        "--stop", type=positive_seconds, help="run only the first SECONDS of each scenario"
+    )
+    add_time_limit_option(p, RUN_TIME_LIMIT, "closed-loop run (wall clock)")
+    p.add_argument("--force", action="store_true", help="redo runs already in the summary")
 
 
 def loop_solver(name: str, settings: dict[str, Any], warm_start: bool = True):

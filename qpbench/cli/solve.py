@@ -8,7 +8,12 @@ from dataclasses import replace
 from pathlib import Path
 
 from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
-from qpbench.cli.common import positive_int, positive_seconds
+from qpbench.cli.common import (
+    add_results_options,
+    add_time_limit_option,
+    positive_int,
+    positive_seconds,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -73,14 +78,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="R",
         help=f"timed calls after one warm-up; runtime is their median (default {DEFAULT_REPEATS})",
     )
-    p.add_argument("--out", type=Path, default=Path("results"), help="results directory")
-    p.add_argument(
-        "--time-limit",
-        type=positive_seconds,
-        default=DEFAULT_TIME_LIMIT,
-        metavar="S",
-        help=f"limit on each solver call, in s (default {DEFAULT_TIME_LIMIT:g})",
-    )
+    add_results_options(p)
+    add_time_limit_option(p, DEFAULT_TIME_LIMIT, "solver call")
     p.add_argument(
         "--reference-time-limit",
         type=positive_seconds,
@@ -94,7 +93,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="K",
         help="first K steps only",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--formulations",
         nargs="+",

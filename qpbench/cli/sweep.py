@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
-from qpbench.cli.common import positive_seconds
+from qpbench.cli.common import add_closed_loop_options, add_results_options
 from qpbench.errors import EXIT_FAILED, EXIT_OK
 
 
@@ -30,15 +29,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="C",
         help=f"loop configs (default: the file's [sweep] configs); known: {', '.join(CONFIGS)}",
     )
-    p.add_argument("--out", type=Path, default=Path("results"), help="results directory")
-    p.add_argument(
-        "--stop", type=positive_seconds, help="run only the first SECONDS of each scenario"
-    )
-    p.add_argument(
-        "--time-limit", type=positive_seconds, default=600.0, help="wall-clock limit per run, s"
-    )
-    p.add_argument("--force", action="store_true", help="redo runs already in the summary")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_results_options(p)
+    add_closed_loop_options(p)
     add_cluster_arguments(p)
     p.set_defaults(func=run)
 

@@ -37,6 +37,8 @@ logger = logging.getLogger(__name__)
 SUMMARY = "summary.csv"
 LOOP_DIR = "loop"
 DEFAULT_SCENARIOS = ("fig1", "fig8")
+#: Wall-clock limit on one closed-loop run (scenario, config), in s.
+RUN_TIME_LIMIT = 600.0
 
 #: Per-step wall-time cap for the neural solvers in converged mode [s]; a step
 #: that hits it is a failed step (fallback), as it would be on a real controller.
@@ -340,7 +342,7 @@ def compare(
     scenarios: Sequence[Scenario],
     configs: Sequence[LoopConfig],
     out: Path,
-    time_limit: float = 600.0,
+    time_limit: float = RUN_TIME_LIMIT,
     stop: float | None = None,
     force: bool = False,
     progress: bool = True,
@@ -445,7 +447,7 @@ class LoopRunConfig:
     scenarios: tuple[str, ...] = DEFAULT_SCENARIOS
     configs: tuple[str, ...] = tuple(CONFIGS)
     out: Path = Path("results")
-    time_limit: float = 600.0
+    time_limit: float = RUN_TIME_LIMIT
     stop: float | None = None
     force: bool = False
     progress: bool = True

@@ -52,7 +52,7 @@ import pandas as pd
 from qpbench import cluster as dask_cluster
 from qpbench.errors import QPBenchError, ScenarioError
 from qpbench.fileio import FolderLock, write_atomic
-from qpbench.loop.compare import CONFIGS
+from qpbench.loop.compare import CONFIGS, RUN_TIME_LIMIT
 from qpbench.loop.distributed import LoopRun, loop_task, lost_run, write_record
 from qpbench.model.scenario import Scenario, scenario_from_dict
 
@@ -423,7 +423,7 @@ class SweepConfig:
     sweep: str | Path
     configs: tuple[str, ...] | None = None
     out: Path = Path("results")
-    time_limit: float = 600.0
+    time_limit: float = RUN_TIME_LIMIT
     stop: float | None = None
     force: bool = False
     progress: bool = True
