@@ -18,6 +18,7 @@ process group reaches the parent as well, and the parent decides how to stop
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import logging
@@ -80,6 +81,23 @@ def die_with_parent(parent: int | None = None, ignore_signals: bool = True) -> N
         os._exit(1)
     watcher = threading.Thread(target=_watch, args=(parent,), name="qpbench-watch", daemon=True)
     watcher.start()
+
+
+def silence_stdout() -> None:
+    """Send this process's file descriptor 1 to the null device.
+
+    For solver subprocesses: some solvers' C code prints to stdout (qpalm's
+    factorization, for instance, writes ``LADEL ERROR`` when a matrix is not of
+    full rank), which would break into the parent's progress bar. Outcomes
+    travel by pipe and errors by stderr, so nothing is lost.
+    """
+    with contextlib.suppress(OSError, ValueError):
+        sys.stdout.flush()
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+    finally:
+        os.close(devnull)
 
 
 def close_fds(*handles: object) -> None:

@@ -95,6 +95,10 @@ def boom(problem, initvals=None, verbose=False, **options):
 def slow(problem, initvals=None, verbose=False, **options):
     time.sleep(0.1)
     return solve_function["quadprog"](problem, verbose=verbose)
+
+def chatty(problem, initvals=None, verbose=False, **options):
+    os.write(1, b"SOLVER NOISE ON FD 1 ")  # as C code prints, past sys.stdout
+    return solve_function["quadprog"](problem, verbose=verbose)
 """
 
 
@@ -247,6 +251,19 @@ def test_crash_timeout_error_isolated(
     assert not failed["found"].any() and failed["runtime"].isna().all()
     assert (failed["time_limit"] == 0.5).all()
     assert all(math.isinf(v) for v in failed["primal_residual"])
+
+
+def test_solver_printouts_stay_out_of_the_output(
+    tmp_path: Path, test_solvers: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    dump = make_dump(tmp_path / "dump", steps=1)
+    out = tmp_path / "res"
+    argv = [dump, "--solvers", f"chatty={test_solvers}:chatty", "--settings", "default"]
+    code = solve_cli([str(a) for a in [*argv, "--start", "cold", "--out", out]])
+    captured = capfd.readouterr()
+    assert code == 0
+    assert "SOLVER NOISE" not in captured.out + captured.err
+    assert (load_results(out)["status"] == "solved").all()
 
 
 BAD_FILES = {
