@@ -199,6 +199,8 @@ class AllConfig:
     full
         Run the whole dense Maros-Meszaros benchmark (:data:`BEYOND_FULL`)
         rather than the plan's part of it.
+    figures
+        Draw the report's figures (False: tables only, about half the report's time).
     """
 
     plan: Plan
@@ -209,6 +211,7 @@ class AllConfig:
     cluster: str | None = None
     workers: int | None = None
     full: bool = False
+    figures: bool = True
 
 
 def run_dumps(plan: Plan, dumps: Path, progress: bool, say: Say = _quiet) -> list[Path]:
@@ -335,7 +338,7 @@ def run_all(config: AllConfig) -> int:
 
     start = time.perf_counter()
     say("[4/4] writing the report")
-    report.build_report(report.ReportConfig(results=(out,), out=report_dir))
+    report.build_report(report.ReportConfig(results=(out,), out=report_dir, figures=config.figures))
     timings["report"] = time.perf_counter() - start
 
     summary = loop_compare.read_summary(out)

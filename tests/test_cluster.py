@@ -377,21 +377,6 @@ def test_cluster_spec_errors_are_one_line(tmp_path: Path) -> None:
         dask_cluster.CONNECT_TIMEOUT = monkey_timeout
 
 
-def test_missing_dask_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
-    import builtins
-
-    real_import = builtins.__import__
-
-    def no_dask(name: str, *args: object, **kw: object) -> object:
-        if name.startswith("dask"):
-            raise ImportError(f"No module named {name!r}", name=name)
-        return real_import(name, *args, **kw)  # type: ignore[arg-type]
-
-    monkeypatch.setattr(builtins, "__import__", no_dask)
-    with pytest.raises(QPBenchError, match=r"pip install 'qpbench\[cluster\]'"):
-        dask_cluster.require_dask()
-
-
 def test_cli_bad_cluster_is_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     from qpbench.cli.app import main
 

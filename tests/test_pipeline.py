@@ -28,9 +28,13 @@ def test_quick_all_writes_results_loops_and_report(tmp_path):
     text = next(rep.glob("*.md")).read_text()
     assert "Instance families" in text
     assert any((rep / "figures").glob("*.png"))
-    # Resume: a second run redoes nothing and still succeeds.
+    # Resume: a second run redoes nothing and still succeeds (tables only, to save time).
     again = subprocess.run(
-        [*cmd, "--out", str(out), "--report", str(rep)], capture_output=True, text=True, timeout=270
+        [*cmd, "--out", str(out), "--report", str(rep / "again"), "--no-figures"],
+        capture_output=True,
+        text=True,
+        timeout=270,
     )
     assert again.returncode == 0, again.stderr
     assert "0 new rows" in again.stdout
+    assert (rep / "again" / "report.md").is_file() and not (rep / "again" / "figures").exists()

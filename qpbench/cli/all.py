@@ -21,6 +21,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     add_results_options(p, bars="bars")
     p.add_argument("--report", type=Path, default=Path("reports"), help="report directory")
+    p.add_argument(
+        "--no-figures", action="store_true", help="report tables only (about half its time)"
+    )
     add_cluster_arguments(p)
     p.set_defaults(func=run)
 
@@ -41,5 +44,6 @@ def run(args: argparse.Namespace) -> int:
                 cluster=address,
                 workers=args.workers,
                 full=args.full,
+                figures=not args.no_figures,
             )
         )
