@@ -1,10 +1,29 @@
-"""Versions of the packages that a result depends on (manifests, report header)."""
+"""What made a result: package versions, the code's git commit, and run records.
+
+Versions go into manifests and the report header. Each command that writes into a
+results directory (``qpbench solve``, ``loop``, ``sweep``, ``beyond``) appends one
+line to its ``runs.jsonl`` (:func:`record_run`): the command, when it started, the
+qpbench version and the git commit of the code that ran. The report header lists
+the commits found there, so a report made later, or by other code, still says which
+code computed its numbers.
+"""
 
 from __future__ import annotations
 
+import datetime as dt
+import json
+import logging
 import platform
-from collections.abc import Iterable
+import subprocess
+from collections.abc import Iterable, Sequence
 from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any
+
+logger = logging.getLogger(__name__)
+
+#: File of run records in a results directory (JSON lines).
+RUNS_FILE = "runs.jsonl"
 
 #: Packages whose versions go into manifests and reports.
 VERSIONED_PACKAGES = (
@@ -36,3 +55,148 @@ def package_versions(names: Iterable[str] = VERSIONED_PACKAGES) -> dict[str, str
         except importlib_metadata.PackageNotFoundError:
             out[name] = "not installed"
     return out
+
+
+def _changed_paths(porcelain: str) -> list[str]:
+    """Paths of ``git status --porcelain -z`` output, relative to the repository root.
+
+    A rename or copy entry lists the new and the old path; both are returned.
+    """
+    paths: list[str] = []
+    fields = porcelain.split("\0")
+    i = 0
+    while i < len(fields):
+        entry = fields[i]
+        i += 1
+        if len(entry) < 4:
+            continue
+        paths.append(entry[3:])
+        if entry[0] in "RC" and i < len(fields):
+            paths.append(fields[i])
+            i += 1
+    return paths
+
+
+def _is_under(path: Path, folders: Sequence[Path]) -> bool:
+    return any(path == folder or folder in path.parents for folder in folders)
+
+
+def git_commit(ignore: Sequence[Path] = (), where: Path | None = None) -> str:
+    """The commit of the qpbench source tree, and whether it has uncommitted changes.
+
+    Parameters
+    ----------
+    ignore
+        Folders whose changes do not count (the report's own output and the
+        results directories: a run rewrites tracked files there itself).
+    where
+        A folder of the checkout to describe (default: the qpbench source tree).
+
+    Returns
+    -------
+    :
+        ``"<sha>"``, ``"<sha> (with uncommitted changes)"`` or ``"unknown"``
+        (not a git checkout, or git missing). With ``ignore`` folders inside the
+        checkout, a note says which were left out of the check.
+    """
+    here = Path(__file__).resolve().parent if where is None else Path(where)
+    try:
+        sha = subprocess.run(
+            ["git", "rev-parse", "HEAD", "--show-toplevel"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+        if sha.returncode != 0:
+            return "unknown"
+        commit, top = sha.stdout.split("\n")[:2]
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "-z", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return "unknown"
+    if dirty.returncode != 0:
+        return f"{commit} (uncommitted changes unknown: git status failed)"
+    root = Path(top).resolve()
+    folders = [Path(folder).resolve() for folder in ignore]
+    changed = [p for p in _changed_paths(dirty.stdout) if not _is_under(root / p, folders)]
+    inside = sorted({_relative(folder, root) for folder in folders if _is_under(folder, [root])})
+    state = "with uncommitted changes" if changed else "clean"
+    if inside:
+        listed = ", ".join(f"`{name}/`" for name in inside)
+        state += f"; {listed} not checked: this run writes there"
+    return f"{commit} ({state})" if changed or inside else commit
+
+
+def _relative(folder: Path, root: Path) -> str:
+    return folder.relative_to(root).as_posix() or "."
+
+
+def record_run(folder: Path | str, command: str) -> None:
+    """Append this run's record to ``folder/runs.jsonl`` (``folder`` is created).
+
+    Parameters
+    ----------
+    folder
+        The results directory.
+    command
+        What runs, e.g. ``"qpbench solve"``.
+
+    A record that cannot be written (a read-only folder) is logged, not raised:
+    the results matter more than their provenance.
+    """
+    folder = Path(folder)
+    record = {
+        "started": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "command": command,
+        "qpbench": package_versions(["qpbench"])["qpbench"],
+        "commit": git_commit([folder]),
+    }
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with open(folder / RUNS_FILE, "a", encoding="utf-8") as f:
+            f.write(json.dumps(record) + "\n")
+    except OSError as exc:
+        logger.warning("%s: run record not written: %s", folder / RUNS_FILE, exc)
+
+
+def read_runs(folder: Path | str) -> list[dict[str, Any]]:
+    """The run records of ``folder`` (oldest first; unreadable lines skipped)."""
+    try:
+        text = (Path(folder) / RUNS_FILE).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return []
+    runs = []
+    for line in text.splitlines():
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(record, dict):
+            runs.append(record)
+    return runs
+
+
+def describe_runs(folders: Sequence[Path | str]) -> str:
+    """The commits that made the results in ``folders``, for the report header.
+
+    ``"<sha> (solve, loop; 3 runs)"`` per commit, or ``"not recorded"``.
+    """
+    by_commit: dict[str, list[str]] = {}
+    for folder in folders:
+        for run in read_runs(folder):
+            commands = by_commit.setdefault(str(run.get("commit", "unknown")), [])
+            commands.append(str(run.get("command", "?")).removeprefix("qpbench "))
+    if not by_commit:
+        return "not recorded"
+    parts = []
+    for commit, commands in by_commit.items():
+        kinds = ", ".join(dict.fromkeys(commands))
+        n = len(commands)
+        parts.append(f"{commit} ({kinds}; {n} run{'s' if n != 1 else ''})")
+    return "; ".join(parts)

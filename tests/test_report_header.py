@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from qpbench.report.header import _changed_paths, git_commit
+from qpbench.versions import _changed_paths, git_commit
 
 pytestmark = pytest.mark.skipif(shutil.which("git") is None, reason="git not installed")
 
@@ -101,3 +101,29 @@ def test_the_report_leaves_out_its_own_folders(tmp_path: Path, monkeypatch) -> N
     write_report([results], out, with_figures=False)
     assert seen == [[results, out]]
     assert "| git commit" in (out / "report.md").read_text()
+
+
+def test_runs_are_recorded_and_named_in_the_header(tmp_path: Path) -> None:
+    from qpbench.report import write_report
+    from qpbench.versions import RUNS_FILE, git_commit, read_runs, record_run
+
+    results, out = tmp_path / "results", tmp_path / "out"
+    record_run(results, "qpbench solve")
+    record_run(results, "qpbench loop")
+    (results / RUNS_FILE).open("a").write("{not json\n")  # a torn line is skipped
+    runs = read_runs(results)
+    assert [r["command"] for r in runs] == ["qpbench solve", "qpbench loop"]
+    commit = git_commit([results])
+    assert {r["commit"] for r in runs} == {commit} and all(r["started"] for r in runs)
+    text = write_report([results], out, with_figures=False).read_text()
+    line = next(x for x in text.splitlines() if x.startswith("| results computed by"))
+    assert f"{commit} (solve, loop; 2 runs)" in line
+
+
+def test_results_without_run_records_say_so(tmp_path: Path) -> None:
+    from qpbench.report import write_report
+
+    (tmp_path / "results").mkdir()
+    report = write_report([tmp_path / "results"], tmp_path / "out", with_figures=False)
+    text = report.read_text()
+    assert "| results computed by" in text and "not recorded" in text

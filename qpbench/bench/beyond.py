@@ -43,6 +43,7 @@ from qpbench.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, QPBenchError,
 from qpbench.instances.dense_sets import DENSE_DIR, count_constraints, load_dense_set
 from qpbench.solvers import kkt
 from qpbench.solvers.settings import LEVELS, SOLVERS, SettingsLevel, custom_solver_info
+from qpbench.versions import record_run
 
 logger = logging.getLogger(__name__)
 
@@ -272,6 +273,7 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
         summary.nothing_to_run = True
         return summary
     store = BeyondStore(folder)
+    record_run(config.out, "qpbench beyond")
     try:
         other = sorted(t for t in store.time_limits if float(t) != config.time_limit)
         if other:

@@ -88,6 +88,7 @@ from qpbench.solvers.settings import (
     SolverInfo,
     custom_solver_info,
 )
+from qpbench.versions import record_run
 
 logger = logging.getLogger(__name__)
 
@@ -490,6 +491,7 @@ def run_solve(config: SolveConfig) -> RunSummary:
 
     out: Path = config.out
     store = ResultsStore(out)
+    record_run(out, "qpbench solve")
     plan: list[tuple[discovery.InstanceRef, list[tuple[SolverChoice, str, str]]]] = []
     # hot rows to run, per chain (scenario or its sparse form, solver, level), in step order
     chains: HotChains = {}

@@ -31,6 +31,7 @@ from qpbench.loop.solver import LoopSolver
 from qpbench.model.scenario import Scenario, load_scenario
 from qpbench.procs import die_with_parent, silence_stdout
 from qpbench.solvers.settings import SOLVERS, runs_on
+from qpbench.versions import record_run
 
 logger = logging.getLogger(__name__)
 
@@ -382,6 +383,7 @@ def compare(
     for name, reason in skipped:
         logger.warning("loop config %s skipped: %s", name, reason)
     with FolderLock(out / LOOP_DIR, "qpbench loop"):
+        record_run(out, "qpbench loop")
         return _compare_locked(
             scenarios, configs, out, time_limit, stop, force, progress, cluster, workers
         )

@@ -55,6 +55,7 @@ from qpbench.fileio import FolderLock, write_atomic
 from qpbench.loop.compare import CONFIGS, RUN_TIME_LIMIT
 from qpbench.loop.distributed import LoopRun, loop_task, lost_run, write_record
 from qpbench.model.scenario import Scenario, scenario_from_dict
+from qpbench.versions import record_run
 
 logger = logging.getLogger(__name__)
 
@@ -454,6 +455,7 @@ def run_sweep(config: SweepConfig) -> pd.DataFrame:
     stop = config.stop if config.stop is not None else sweep.stop
     folder = sweep_folder(config.out, sweep.name)
     with FolderLock(folder, "qpbench sweep"):  # one run at a time into a sweep folder
+        record_run(config.out, "qpbench sweep")
         return _run_locked(config, sweep, configs, stop, folder)
 
 

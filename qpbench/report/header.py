@@ -6,7 +6,6 @@ import datetime as dt
 import logging
 import os
 import platform
-import subprocess
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -14,89 +13,9 @@ import pandas as pd
 
 from qpbench.report.inputs import Inputs
 from qpbench.report.markdown import markdown_table
-from qpbench.versions import package_versions
+from qpbench.versions import describe_runs, git_commit, package_versions
 
 logger = logging.getLogger(__name__)
-
-
-def _changed_paths(porcelain: str) -> list[str]:
-    """Paths of ``git status --porcelain -z`` output, relative to the repository root.
-
-    A rename or copy entry lists the new and the old path; both are returned.
-    """
-    paths: list[str] = []
-    fields = porcelain.split("\0")
-    i = 0
-    while i < len(fields):
-        entry = fields[i]
-        i += 1
-        if len(entry) < 4:
-            continue
-        paths.append(entry[3:])
-        if entry[0] in "RC" and i < len(fields):
-            paths.append(fields[i])
-            i += 1
-    return paths
-
-
-def _is_under(path: Path, folders: Sequence[Path]) -> bool:
-    return any(path == folder or folder in path.parents for folder in folders)
-
-
-def git_commit(ignore: Sequence[Path] = (), where: Path | None = None) -> str:
-    """The commit of the qpbench source tree, and whether it has uncommitted changes.
-
-    Parameters
-    ----------
-    ignore
-        Folders whose changes do not count (the report's own output and the
-        results directories: a run rewrites tracked files there itself).
-    where
-        A folder of the checkout to describe (default: the qpbench source tree).
-
-    Returns
-    -------
-    :
-        ``"<sha>"``, ``"<sha> (with uncommitted changes)"`` or ``"unknown"``
-        (not a git checkout, or git missing). With ``ignore`` folders inside the
-        checkout, a note says which were left out of the check.
-    """
-    here = Path(__file__).resolve().parent if where is None else Path(where)
-    try:
-        sha = subprocess.run(
-            ["git", "rev-parse", "HEAD", "--show-toplevel"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-        if sha.returncode != 0:
-            return "unknown"
-        commit, top = sha.stdout.split("\n")[:2]
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "-z", "--untracked-files=no"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-    except (OSError, subprocess.SubprocessError, ValueError):
-        return "unknown"
-    if dirty.returncode != 0:
-        return f"{commit} (uncommitted changes unknown: git status failed)"
-    root = Path(top).resolve()
-    folders = [Path(folder).resolve() for folder in ignore]
-    changed = [p for p in _changed_paths(dirty.stdout) if not _is_under(root / p, folders)]
-    inside = sorted({_relative(folder, root) for folder in folders if _is_under(folder, [root])})
-    state = "with uncommitted changes" if changed else "clean"
-    if inside:
-        listed = ", ".join(f"`{name}/`" for name in inside)
-        state += f"; {listed} not checked: this run writes there"
-    return f"{commit} ({state})" if changed or inside else commit
-
-
-def _relative(folder: Path, root: Path) -> str:
-    return folder.relative_to(root).as_posix() or "."
 
 
 def cpu_info() -> str:
@@ -133,11 +52,20 @@ def section_header(
                 cpu_info(),
                 f"{platform.system()} {platform.release()}",
                 git_commit([*dirs, *([out] if out is not None else [])]),
+                describe_runs(dirs),
                 ", ".join(f"`{d}`" for d in dirs),
                 f"{1e3 * shift:g} ms",
             ]
         },
-        index=["date", "CPU", "OS", "git commit", "results", "shift of geometric means"],
+        index=[
+            "date",
+            "CPU",
+            "OS",
+            "git commit (report)",
+            "results computed by",
+            "results",
+            "shift of geometric means",
+        ],
     )
     versions = pd.DataFrame({"version": package_versions()})
     files = pd.DataFrame(inputs.files, columns=["file", "sha256"]).drop_duplicates()
