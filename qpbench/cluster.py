@@ -230,17 +230,30 @@ def open_cluster(spec: str, workers: int | None = None) -> Iterator[Cluster]:
                 local.close()
 
 
+#: Environment variables that Dask sets for its worker processes and that solver
+#: subprocesses must not inherit. ``MALLOC_TRIM_THRESHOLD_=65536`` (Dask's
+#: ``distributed.nanny.pre-spawn-environ``) makes glibc hand freed memory back to
+#: the OS at once; a solver subprocess that inherited it spent 3-4× the system
+#: time of one started by a serial run, and the same 300 fig1 steps took 22 % longer.
+WORKER_ONLY_ENVIRON = ("MALLOC_TRIM_THRESHOLD_",)
+
+
 def allow_children() -> None:
-    """Let this (Dask worker) process start subprocesses, even if it is daemonic.
+    """Let this (Dask worker) process start solver subprocesses, as a serial run does.
 
     ``multiprocessing`` refuses children in a daemonic process; a task needs
     them for the solver isolation. The flag only matters at the worker's own
     exit (its children are then not joined), and every child of a task is
-    bounded in time or ends when its pipe to the task closes.
+    bounded in time or ends when its pipe to the task closes. The variables of
+    :data:`WORKER_ONLY_ENVIRON` are removed from this process's environment, so
+    that children start in the environment of a serial run and their timings
+    compare (the worker itself read them at its start and keeps their effect).
     """
     process = multiprocessing.current_process()
     if process.daemon:
         process._config["daemon"] = False  # type: ignore[attr-defined]
+    for name in WORKER_ONLY_ENVIRON:
+        os.environ.pop(name, None)
 
 
 @dataclass

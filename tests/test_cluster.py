@@ -159,6 +159,12 @@ def kill_dask_worker_once(problem, initvals=None, verbose=False, **options):
     return solve_problem(problem, solver="osqp", initvals=initvals)
 
 
+def environ_probe(problem, initvals=None, verbose=False, **options):
+    probe = Path(__file__).with_suffix(".environ")
+    probe.write_text(os.environ.get("MALLOC_TRIM_THRESHOLD_", "unset"))
+    return solve_problem(problem, solver="osqp", initvals=initvals)
+
+
 def kill_dask_worker_always(problem, initvals=None, verbose=False, **options):
     with MARK.open("a") as f:
         f.write(f"{os.getppid()}\\n")
@@ -194,6 +200,24 @@ def test_segfault_inside_a_task_spares_the_dask_worker(
     assert set(rows[rows.solver == "osqp"].status) == {"solved"}
     after = set(local_cluster.client.scheduler_info(n_workers=-1)["workers"])
     assert after == before  # no Dask worker died
+
+
+def test_solver_subprocesses_get_the_serial_environment(
+    tmp_path: Path, local_cluster: dask_cluster.Cluster, solver_file: Path
+) -> None:
+    # Dask gives its workers MALLOC_TRIM_THRESHOLD_; their solver subprocesses must not
+    # inherit it (it made every solve slower than in a serial run).
+    summary = run_solve(
+        _config(
+            tmp_path / "out",
+            solvers=(f"probe={solver_file}:environ_probe",),
+            starts=("cold",),
+            max_steps=FIRST_STEP + 1,
+            cluster=local_cluster.address,
+        )
+    )
+    assert summary.exit_status == 0
+    assert solver_file.with_suffix(".environ").read_text() == "unset"
 
 
 @pytest.mark.slow
