@@ -328,6 +328,7 @@ def run_all(config: AllConfig) -> int:
                 levels=beyond.levels,
                 max_size=beyond.max_size,
                 workers=config.workers or 1,
+                cluster=config.cluster,
                 progress=progress,
             )
         )

@@ -15,6 +15,7 @@ import sys
 import textwrap
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
@@ -218,6 +219,26 @@ def test_solver_subprocesses_get_the_serial_environment(
     )
     assert summary.exit_status == 0
     assert solver_file.with_suffix(".environ").read_text() == "unset"
+
+
+def test_beyond_on_the_cluster_gives_the_serial_rows(
+    tmp_path: Path, local_cluster: dask_cluster.Cluster, solver_file: Path
+) -> None:
+    from qpbench.bench.beyond import BeyondConfig, run_beyond
+    from qpbench.bench.beyond_results import read_results
+
+    solvers = ("daqp", "osqp", f"segv={solver_file}:segfault")
+    base = BeyondConfig(only=("HS21", "TAME"), levels=("high", "mid"), solvers=solvers)
+    cols = ["problem", "solver", "level", "status", "success"]
+    tables = []
+    for name, cluster in (("serial", None), ("dask", local_cluster.address)):
+        config = replace(base, out=tmp_path / name, cluster=cluster, progress=False)
+        assert run_beyond(config).exit_status == 0
+        df = read_results(tmp_path / name / "beyond" / "results.csv")
+        tables.append(df[cols].sort_values(cols[:3]).reset_index(drop=True))
+    assert len(tables[0]) == 2 * 2 * 3
+    pd.testing.assert_frame_equal(tables[0], tables[1])
+    assert set(tables[1][tables[1].solver == "segv"].status) == {"crashed"}
 
 
 @pytest.mark.slow

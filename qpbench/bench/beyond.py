@@ -18,6 +18,10 @@ binds instead, as for the solvers that have their own time limit). Rows go to
 ``OUT/beyond/results.csv`` (:mod:`.beyond_results`) as they finish; a rerun
 resumes. ``workers`` worker processes run side by side, one problem each at a
 time (each times its own solves: on a loaded machine they slow each other).
+With ``cluster`` (``local`` or a Dask scheduler address, :mod:`qpbench.cluster`)
+each problem's solves are one Dask task instead, in the worker process of a Dask
+worker; the client writes the rows as tasks finish. The problem files are read on
+the workers, at the client's path (a shared folder or the same checkout).
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -91,7 +95,10 @@ class BeyondConfig:
     time_limit
         Wall-clock limit per solve [s].
     workers
-        Worker processes run side by side.
+        Worker processes run side by side (with ``cluster="local"``: the local
+        cluster's Dask workers).
+    cluster
+        ``local`` or a Dask scheduler address: run on Dask (None: here).
     only
         Run only these problems (default: all of the subset).
     max_size
@@ -106,6 +113,7 @@ class BeyondConfig:
     solvers: tuple[str, ...] = tuple(SOLVERS)
     time_limit: float = DEFAULT_TIME_LIMIT
     workers: int = 1
+    cluster: str | None = None
     only: tuple[str, ...] = ()
     max_size: int | None = None
     progress: bool = True
@@ -121,6 +129,8 @@ class BeyondConfig:
             parts.append("--solvers " + " ".join(self.solvers))
         if self.time_limit != DEFAULT_TIME_LIMIT:
             parts.append(f"--time-limit {self.time_limit:g}")
+        if self.cluster is not None and self.cluster != "local":
+            parts.append(f"--cluster {self.cluster}")
         if self.workers != 1:
             parts.append(f"--workers {self.workers}")
         if self.only:
@@ -181,7 +191,7 @@ def _solvers(names: Sequence[str], summary: BeyondSummary) -> list[SolverChoice]
 class _Problem:
     name: str
     path: Path
-    problem: qpsolvers.Problem
+    problem: qpsolvers.Problem | None  # None in a Dask task's arguments: read there
     n: int
     n_eq: int
     n_ineq: int
@@ -216,6 +226,41 @@ def _problems(config: BeyondConfig) -> list[_Problem]:
             f"beyond: no such problem in {config.problems}: {', '.join(sorted(unknown))}"
         )
     return out
+
+
+def _task(p: _Problem, solver: SolverChoice, level: str, time_limit: float) -> SolveTask:
+    return SolveTask(
+        path=str(p.path),
+        solver=solver.spec,
+        options=solver_options(solver.name, LEVELS[level], time_limit),
+        initvals=None,
+        repeats=1,
+        sparse=solver.info.sparse,
+        time_limit=time_limit,
+        warm_up=False,
+    )
+
+
+def solve_problem_task(
+    p: _Problem, todo: list[tuple[SolverChoice, str]], time_limit: float
+) -> list[dict[str, Any]]:
+    """Dask task: the rows of ``todo`` on problem ``p`` (read here from ``p.path``).
+
+    The solves run in this Dask worker's solver subprocess, one at a time, as in
+    :func:`_run_jobs`; a crash or a hang is a recorded row, not a lost task.
+    """
+    from qpbench.bench.distributed import task_worker
+    from qpbench.instances.dense_sets import read_mat_problem
+
+    worker = task_worker()
+    problem = read_mat_problem(p.path)
+    here = replace(p, problem=problem)
+    rows = []
+    for solver, level in todo:
+        task = _task(here, solver, level, time_limit)
+        outcome = validity.check_outcome(worker.solve(task), problem)
+        rows.append(_row(here, solver, level, task, outcome))
+    return rows
 
 
 def _row(p: _Problem, solver: SolverChoice, level: str, task: SolveTask, outcome: Any) -> dict:
@@ -307,12 +352,70 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
             smoothing=0,
             disable=None if config.progress else True,
         )
-        _run_jobs(jobs, config, store, summary, bar)
+        if config.cluster is not None:
+            _run_on_cluster(jobs, config, store, summary, bar)
+        else:
+            _run_jobs(jobs, config, store, summary, bar)
         bar.close()
     finally:
         store.close()
     summary.seconds = time.perf_counter() - started
     return summary
+
+
+def _record(store: BeyondStore, summary: BeyondSummary, bar: Any, row: dict[str, Any]) -> None:
+    store.append(row)
+    summary.new_rows[row["status"]] += 1
+    bar.update(1)
+    if row["status"] in ("error", "crashed", "timeout"):
+        logger.info(
+            "%s %s %s: %s (%s)", row["problem"], row["solver"], row["level"], row["status"],
+            row["error"],
+        )  # fmt: skip
+
+
+def _run_on_cluster(
+    jobs: queue.Queue, config: BeyondConfig, store: BeyondStore, summary: BeyondSummary, bar: Any
+) -> None:
+    """Each job a Dask task (:func:`solve_problem_task`); rows written as tasks finish.
+
+    A task lost on the cluster (its Dask workers kept dying) is recorded as
+    ``crashed`` rows, as the serial run records a solve that killed its process.
+    """
+    from qpbench import cluster as dask_cluster
+
+    tasks = []
+    while not jobs.empty():
+        p, todo = jobs.get_nowait()
+        tasks.append(((p, todo), (replace(p, problem=None), todo, config.time_limit)))
+    workers = config.workers if config.cluster == dask_cluster.LOCAL else None
+    try:
+        for done in dask_cluster.map_tasks(
+            config.cluster, workers, "beyond", solve_problem_task, tasks
+        ):
+            p, todo = done.key
+            if done.error is None:
+                rows = done.result
+            else:
+                rows = [
+                    _lost_row(p, solver, level, config.time_limit, done.error)
+                    for solver, level in todo
+                ]
+            for row in rows:
+                _record(store, summary, bar, row)
+    except KeyboardInterrupt:
+        summary.interrupted = True
+
+
+def _lost_row(
+    p: _Problem, solver: SolverChoice, level: str, time_limit: float, error: BaseException
+) -> dict[str, Any]:
+    from qpbench.bench.worker import SolveOutcome
+
+    outcome = SolveOutcome(
+        status="crashed", error=f"task lost on the cluster ({type(error).__name__}: {error})"
+    )
+    return _row(p, solver, level, _task(p, solver, level, time_limit), outcome)
 
 
 def _run_jobs(
@@ -339,32 +442,13 @@ def _run_jobs(
             except queue.Empty:
                 return
             for solver, level in todo:
-                task = SolveTask(
-                    path=str(p.path),
-                    solver=solver.spec,
-                    options=solver_options(solver.name, LEVELS[level], config.time_limit),
-                    initvals=None,
-                    repeats=1,
-                    sparse=solver.info.sparse,
-                    time_limit=config.time_limit,
-                    warm_up=False,
-                )
+                task = _task(p, solver, level, config.time_limit)
                 outcome = validity.check_outcome(worker.solve(task), p.problem)
                 if stop.is_set():  # interrupted: this solve was cut short, not a result
                     return
-                store.append(_row(p, solver, level, task, outcome))
+                row = _row(p, solver, level, task, outcome)
                 with count_lock:
-                    summary.new_rows[outcome.status] += 1
-                    bar.update(1)
-                if outcome.status in ("error", "crashed", "timeout"):
-                    logger.info(
-                        "%s %s %s: %s (%s)",
-                        p.name,
-                        solver.name,
-                        level,
-                        outcome.status,
-                        outcome.error,
-                    )
+                    _record(store, summary, bar, row)
 
     threads = [threading.Thread(target=drain, args=(w,), daemon=True) for w in workers]
     try:

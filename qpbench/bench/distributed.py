@@ -180,7 +180,7 @@ def _open_cached(ref: discovery.InstanceRef) -> tuple[_Instance, Any]:
     return inst, problem
 
 
-def _worker() -> Worker:
+def task_worker() -> Worker:
     """The solver subprocess of this Dask worker thread (started on first use)."""
     dask_cluster.allow_children()
     worker = getattr(_local, "worker", None)
@@ -284,7 +284,7 @@ def solve_batch(
     serial run). ``references`` are the reference solutions the client already
     has; the others are read from the cache or computed (and returned).
     """
-    worker = _worker()
+    worker = task_worker()
     results = []
     x_here: dict[InitKey, Previous] = {}
     for ref, todo in sorted(zip(refs, items, strict=True), key=lambda pair: pair[0].step):
@@ -327,7 +327,7 @@ def solve_hot_chain(
     solutions and reopenings of the chain (:data:`~qpbench.bench.runner.HotResume`).
     The rows come back grouped by instance, with the references computed here.
     """
-    worker = _worker()
+    worker = task_worker()
     t0 = time.perf_counter()
     opened: dict[str, tuple[_Instance, reference_cache.CachedReference]] = {}
     results: dict[str, InstanceResult] = {}

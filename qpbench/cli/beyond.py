@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
 from qpbench.cli.common import add_results_options, add_time_limit_option, positive_int
 
 
@@ -38,7 +39,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="solvers (default: the settings table; not installed ones are skipped)",
     )
     add_time_limit_option(p, DEFAULT_TIME_LIMIT, "solve")
-    p.add_argument("--workers", type=positive_int, default=1, metavar="K", help="worker processes")
     p.add_argument("--only", nargs="+", default=[], metavar="NAME", help="these problems only")
     p.add_argument(
         "--max-size",
@@ -46,6 +46,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="K",
         help="only the problems with n + constraints <= K",
     )
+    add_cluster_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -54,19 +55,21 @@ def run(args: argparse.Namespace) -> int:
     from qpbench.bench.beyond import BeyondConfig, run_beyond
     from qpbench.bench.runner import split_list
 
-    summary = run_beyond(
-        BeyondConfig(
-            problems=args.problems,
-            out=args.out,
-            levels=tuple(split_list(args.levels)),
-            solvers=tuple(split_list(args.solvers)),
-            time_limit=args.time_limit,
-            workers=args.workers,
-            only=tuple(split_list(args.only)),
-            max_size=args.max_size,
-            progress=not args.no_progress,
+    with cluster_session(args, "beyond") as address:
+        summary = run_beyond(
+            BeyondConfig(
+                problems=args.problems,
+                out=args.out,
+                levels=tuple(split_list(args.levels)),
+                solvers=tuple(split_list(args.solvers)),
+                time_limit=args.time_limit,
+                workers=args.workers or 1,
+                cluster=address,
+                only=tuple(split_list(args.only)),
+                max_size=args.max_size,
+                progress=not args.no_progress,
+            )
         )
-    )
     for name, reason in summary.skipped_solvers:
         print(f"qpbench beyond: skipping solver {name}: {reason}", file=sys.stderr)
     if summary.nothing_to_run:
