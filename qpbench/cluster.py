@@ -143,21 +143,65 @@ def _start_local(workers: int | None) -> Any:
     from dask.distributed import LocalCluster
 
     n = workers or os.cpu_count() or 1
-    with dask.config.set(
-        {
-            "distributed.worker.daemon": False,
-            "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
-            **QUIET_DASK,
-        }
+    env = _worker_env()
+    with (
+        dask.config.set(
+            {
+                "distributed.worker.daemon": False,
+                "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+                "distributed.worker.multiprocessing-method": "forkserver",
+                **QUIET_DASK,
+            }
+        ),
+        _environ(env),
     ):
+        _preload_task_modules()
         return LocalCluster(
             n_workers=n,
             threads_per_worker=1,
             processes=True,
             host="127.0.0.1",
             dashboard_address="127.0.0.1:0",
-            env=_worker_env(),
+            env=env,
         )
+
+
+#: Modules that the tasks run, imported once by the fork server that starts a local
+#: cluster's worker processes, so that each worker does not import them again.
+TASK_MODULES = ("qpbench.bench.distributed", "qpbench.bench.beyond", "qpbench.loop.distributed")
+
+
+def _preload_task_modules() -> None:
+    """Add :data:`TASK_MODULES` to the fork server's preload list (Dask sets the rest).
+
+    Local worker processes are forked from one server process that has imported
+    Dask, NumPy, pandas and these modules: a worker starts in 0.1 s instead of
+    importing them (2-4 s each), and it stops at once. The server starts with the
+    worker environment (:func:`_environ`), so its BLAS has one thread as the
+    workers' should.
+    """
+    import multiprocessing.forkserver as forkserver
+
+    from distributed.utils import get_mp_context
+
+    ctx = get_mp_context()  # sets Dask's own preload list, once per process
+    current = list(getattr(forkserver._forkserver, "_preload_modules", []))
+    ctx.set_forkserver_preload([*current, *(m for m in TASK_MODULES if m not in current)])
+
+
+@contextlib.contextmanager
+def _environ(env: dict[str, str]) -> Iterator[None]:
+    """``os.environ`` updated with ``env`` inside the block, restored after it."""
+    saved = {key: os.environ.get(key) for key in env}
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
 def _worker_env() -> dict[str, str]:
