@@ -94,6 +94,7 @@ INFO_SIZE = 20
 _INV_SQRT2 = 1.0 / math.sqrt(2.0)
 _DROP = 1e-10  # rows with D_s ≤ _DROP·D̃_μ are eliminated (an inexact step)
 _ARMIJO = 1e-4
+_NONMONOTONE = 10  # merits of the last steps the line search compares against
 # proximal loop (FBstab's defaults: delta = 0.2, inner tolerance in [1e-12, 1e-2])
 _INNER_DECREASE = 0.2
 _INNER_TOL_MIN = 1e-12
@@ -104,6 +105,9 @@ _MAX_INNER_ITERS = 50  # Newton steps per proximal subproblem (FBstab's max_inne
 _STALL_STEPS = 5
 _STALL_RATIO = 1e-3
 _CERT_TOL = 1e-8
+# relative round-off of a sum of float64 terms, per unit of the sum of their
+# magnitudes (a few units of 2⁻⁵³, for the gap test's margin)
+_GAP_ROUNDOFF = 4.0 * 2.0**-53
 PHASE1_ITERS = 50  # Newton steps of phase 1 of rnn_prox before the proximal loop
 # adaptive proximal weight: a subproblem whose Newton steps fail the line search
 # (gradient fallback steps) is ill-conditioned at this σ; the next one uses a
@@ -459,12 +463,16 @@ def _residuals(
     eta: float,
     res: tuple,
     unscale: tuple,
-) -> tuple[float, float, float, float, float, float]:
+) -> tuple[float, float, float, float, float, float, float]:
     """Residual ``r = e_σ(y; ȳ) - t`` into ``res = (r1, r2, r3, ŝ, Px)``.
 
-    Returns ``(merit, e_inf, prim, dual, gap, outer)``: ``½‖r‖²``, ``‖r‖∞``,
-    the primal residual, the dual residual and duality gap with ``μ₊``
-    (rows not ``live`` left out), and ``‖e(y)‖₂``, the unregularized error.
+    Returns ``(merit, e_inf, prim, dual, gap, outer, gap_margin)``: ``½‖r‖²``,
+    ``‖r‖∞``, the primal residual, the dual residual and duality gap with
+    ``μ₊`` (rows not ``live`` left out), ``‖e(y)‖₂``, the unregularized
+    error, and the round-off of the gap evaluated as the plain sum of its
+    terms ``xᵀPx + qᵀx + bᵀλ + hᵀμ₊`` (a few ulps of the sum of their
+    magnitudes; the convergence test keeps that margin, up to half the
+    tolerance, so that such an evaluation also passes).
     The three residuals are those of the unscaled problem when the data are
     an equilibrated copy: ``unscale = (d, e_a, e_g, c)`` multiplies the
     entries of the dual residual by ``d·c``, of the primal residual by
@@ -481,16 +489,22 @@ def _residuals(
     mi = mu.shape[0]
     Px[:] = P @ x
     prim = 0.0
+    # the gap xᵀPx + qᵀx + bᵀλ + hᵀμ₊ is evaluated as the equal sum of small
+    # terms xᵀr_d - λᵀ(Ax - b) + μ₊ᵀ(h - Gx) (r_d the dual residual with μ₊),
+    # whose round-off is far below that of the sum of its (possibly huge)
+    # terms; ``size`` is the sum of the magnitudes of those terms
     gap = 0.0
+    size = 0.0
     for j in range(n):
         r1[j] = Px[j] + q[j]
-        gap += x[j] * r1[j]
+        size += abs(x[j] * Px[j]) + abs(x[j] * q[j])
     if me > 0:
         _axpy_rows(A, lam, r1)
         r2[:] = A @ x - b
         for i in range(me):
             prim = max(prim, abs(r2[i]) * u_a[i])
-            gap += b[i] * lam[i]
+            gap -= lam[i] * r2[i]
+            size += abs(b[i] * lam[i])
     negative = False
     if mi > 0:
         s[:] = h - G @ x
@@ -498,7 +512,8 @@ def _residuals(
             if live[i]:
                 prim = max(prim, -s[i] * u_g[i])
                 if mu[i] > 0.0:
-                    gap += h[i] * mu[i]
+                    gap += mu[i] * s[i]
+                    size += abs(h[i] * mu[i])
                 elif mu[i] < 0.0:
                     negative = True
         _axpy_rows(G, mu, r1)
@@ -513,11 +528,16 @@ def _residuals(
         _axpy_rows(G, -mneg, dvec)
         for j in range(n):
             dual = max(dual, abs(dvec[j]) * u_d[j])
+            gap += x[j] * dvec[j]
     else:
         for j in range(n):
             dual = max(dual, abs(r1[j]) * u_d[j])
+            gap += x[j] * r1[j]
     dual *= u_c
+    # margin for the round-off of an evaluation of the gap as the plain sum of
+    # its terms (as qpsolvers does), at most half the value itself
     gap = abs(gap) * u_c
+    gap_margin = _GAP_ROUNDOFF * size * u_c
     outer = 0.0
     e_inf = 0.0
     merit = 0.0
@@ -551,7 +571,7 @@ def _residuals(
         merit += r3[i] * r3[i]
     if sigma == 0.0:
         outer = merit
-    return 0.5 * merit, e_inf, prim, dual, gap, math.sqrt(outer)
+    return 0.5 * merit, e_inf, prim, dual, gap, math.sqrt(outer), gap_margin
 
 
 @njit(cache=True)
@@ -827,8 +847,14 @@ def _newton_loop(
     start = info[INFO_SUB_START]
     prev_ei = math.inf
     slow = 0
+    # non-monotone line search (Grippo, Lampariello & Lucidi, SIAM J. Numer.
+    # Anal. 1986): a step is accepted against the largest merit of the last
+    # _NONMONOTONE steps, so that the Newton step may cross the kinks of many
+    # rows at once instead of being cut back to the first one
+    hist = np.full(_NONMONOTONE, -math.inf)
+    k_hist = 0
     while True:
-        merit, e_inf, prim, dual, gap, outer = _residuals(
+        merit, e_inf, prim, dual, gap, outer, gap_margin = _residuals(
             qp, y, ybar, sigma, target, live, eta, res, unscale
         )
         if info[INFO_SUB_OUTER0] < 0.0:
@@ -838,7 +864,8 @@ def _newton_loop(
             status = ST_NONFINITE
             break
         if use_spec:
-            if prim <= eps_p and dual <= eps_d and gap <= eps_g:
+            gap_tol = max(0.5 * eps_g, eps_g - gap_margin)
+            if prim <= eps_p and dual <= eps_d and gap <= gap_tol:
                 status = ST_CONVERGED
                 break
         elif e_inf <= tol_e:
@@ -869,8 +896,13 @@ def _newton_loop(
         info[INFO_REG_S] = max(info[INFO_REG_S], reg_s)
         _direction_effect(qp, sigma, step, dr[0], dr[1])
         t3 = target[2]
+        hist[k_hist % _NONMONOTONE] = merit
+        k_hist += 1
+        m_ref = merit
+        for v in hist:
+            m_ref = max(m_ref, v)
         alpha = _line_search(
-            1.0, 2.0 * _ARMIJO * merit, merit, 40, res, step, dr, mu, sigma, t3, live, eta, trial
+            1.0, 2.0 * _ARMIJO * merit, m_ref, 40, res, step, dr, mu, sigma, t3, live, eta, trial
         )
         if strict and alpha == 0.0:
             status = ST_STALLED
