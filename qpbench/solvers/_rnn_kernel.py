@@ -309,6 +309,22 @@ def _bwd(LT: np.ndarray, r: np.ndarray, out: np.ndarray) -> None:
 
 
 @njit(cache=True)
+def _bwd_lower(L: np.ndarray, r: np.ndarray) -> None:
+    """Solve ``Lᵀ out = r`` in place (``r`` becomes ``out``), reading rows of ``L``.
+
+    Column-oriented back substitution: no transposed copy of ``L`` is needed.
+    """
+    k = L.shape[0]
+    for i in range(k - 1, -1, -1):
+        t = r[i] / L[i, i]
+        r[i] = t
+        if t != 0.0:
+            Li = L[i]
+            for j in range(i):
+                r[j] -= Li[j] * t
+
+
+@njit(cache=True)
 def _fwd_many(L: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Solve ``L Y = R`` for a block of right-hand sides (columns of R).
 
@@ -618,14 +634,21 @@ def _newton_direction(
     gram = cache[C_GRAM]
     u1 = np.empty(n)
     _fwd(L, f1, u1)
-    W = np.empty((nb, n))
+    # Σ = [VVᵀ]_SS + diag(σ, C_S) and the right-hand side V_S u1 (rows of V
+    # read in place, no copy of V_S)
     Sig = np.empty((nb, nb))
+    rhs = np.empty(nb)
     for a in range(nb):
         ia = idx[a]
-        W[a] = V[ia]
+        g = gram[ia]
+        Sa = Sig[a]
         for c in range(nb):
-            Sig[a, c] = gram[ia, idx[c]]
-    rhs = W @ u1
+            Sa[c] = g[idx[c]]
+        va = V[ia]
+        t = 0.0
+        for j in range(n):
+            t += va[j] * u1[j]
+        rhs[a] = t
     for i in range(me):
         Sig[i, i] += sigma
         rhs[i] += r2[i]
@@ -634,11 +657,15 @@ def _newton_direction(
         Sig[me + k, me + k] += dm[i] / ds[i]
         rhs[me + k] -= r3[i] / ds[i]
     Ls, reg_s = _chol(Sig, 1e-13)
-    ytmp = np.empty(nb)
     nu = np.empty(nb)
-    _fwd(Ls, rhs, ytmp)
-    _bwd(np.ascontiguousarray(Ls.T), ytmp, nu)
-    u1 -= W.T @ nu
+    _fwd(Ls, rhs, nu)
+    _bwd_lower(Ls, nu)
+    for a in range(nb):
+        c = nu[a]
+        if c != 0.0:
+            va = V[idx[a]]
+            for j in range(n):
+                u1[j] -= c * va[j]
     _bwd(LT, u1, dx)
     for i in range(me):
         dlam[i] = nu[i]
