@@ -95,6 +95,7 @@ _INV_SQRT2 = 1.0 / math.sqrt(2.0)
 _DROP = 1e-10  # rows with D_s ≤ _DROP·D̃_μ are eliminated (an inexact step)
 _ARMIJO = 1e-4
 _NONMONOTONE = 10  # merits of the last steps the line search compares against
+_REG_RETRY = 3  # Newton steps between plain factorization attempts of a singular Schur complement
 # proximal loop (FBstab's defaults: delta = 0.2, inner tolerance in [1e-12, 1e-2])
 _INNER_DECREASE = 0.2
 _INNER_TOL_MIN = 1e-12
@@ -193,8 +194,12 @@ def _jac_diag(
 
 
 @njit(cache=True)
-def _chol(M: np.ndarray, reg0: float) -> tuple[np.ndarray, float]:
+def _chol(M: np.ndarray, reg0: float, skip_plain: bool = False) -> tuple[np.ndarray, float]:
     """Cholesky factor of ``M + reg·diag(M)``, increasing ``reg`` from 0 on failure.
+
+    With ``skip_plain`` the attempt with ``reg = 0`` is skipped (the first one
+    uses ``reg0``): a caller whose previous, similar matrix needed ``reg0``
+    saves a failing factorization.
 
     The regularization is relative to each diagonal entry (a row with a huge
     diagonal, e.g. a nearly inactive constraint, does not inflate the others'),
@@ -203,10 +208,11 @@ def _chol(M: np.ndarray, reg0: float) -> tuple[np.ndarray, float]:
     last resort).
     """
     k = M.shape[0]
-    try:
-        return np.linalg.cholesky(M), 0.0
-    except Exception:  # numba: LinAlgError is not typed
-        pass
+    if not skip_plain:
+        try:
+            return np.linalg.cholesky(M), 0.0
+        except Exception:  # numba: LinAlgError is not typed
+            pass
     top = 0.0
     for i in range(k):
         top = max(top, abs(M[i, i]))
@@ -600,10 +606,13 @@ def _newton_direction(
     live: np.ndarray,
     cache: tuple,
     step: tuple,
+    reg_hint: float,
 ) -> float:
     """Newton direction ``S_σ d = -r`` into ``step = (dx, dλ, dμ, Gdx)``.
 
     Returns the regularization added to the Schur complement (0 if none).
+    ``reg_hint > 0`` (the regularization the previous step needed) starts the
+    factorization at that regularization instead of trying none first.
     """
     _P, _q, A, _b, G, _h = qp
     r1, r2, r3, _s, _Px = res
@@ -656,7 +665,10 @@ def _newton_direction(
         i = idx[me + k] - me
         Sig[me + k, me + k] += dm[i] / ds[i]
         rhs[me + k] -= r3[i] / ds[i]
-    Ls, reg_s = _chol(Sig, 1e-13)
+    if reg_hint > 0.0:
+        Ls, reg_s = _chol(Sig, reg_hint, True)
+    else:
+        Ls, reg_s = _chol(Sig, 1e-13)
     nu = np.empty(nb)
     _fwd(Ls, rhs, nu)
     _bwd_lower(Ls, nu)
@@ -880,6 +892,9 @@ def _newton_loop(
     # rows at once instead of being cut back to the first one
     hist = np.full(_NONMONOTONE, -math.inf)
     k_hist = 0
+    # a Schur complement that needed a regularization is usually followed by
+    # similar ones in the same subproblem: start their factorization there
+    reg_hint = 0.0
     while True:
         merit, e_inf, prim, dual, gap, outer, gap_margin = _residuals(
             qp, y, ybar, sigma, target, live, eta, res, unscale
@@ -916,7 +931,10 @@ def _newton_loop(
         info[INFO_ITERS] += 1
 
         _jac_diag(res[3], mu, eta, sigma, ds, dm)
-        reg_s = _newton_direction(qp, sigma, res, ds, dm, live, cache, step)
+        reg_s = _newton_direction(qp, sigma, res, ds, dm, live, cache, step, reg_hint)
+        if not strict:
+            # every _REG_RETRY-th step tries without regularization again
+            reg_hint = max(reg_s, 0.0) if info[INFO_ITERS] % _REG_RETRY != 0 else 0.0
         if strict and reg_s != 0.0:
             status = ST_STALLED
             break
