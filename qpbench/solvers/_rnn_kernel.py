@@ -47,7 +47,10 @@ when a row first enters ``S`` and the entries of the Gram matrix ``VVᵀ`` are
 computed once per pair of rows within a call, so a Newton step costs a
 Cholesky factorization of ``Σ`` and a few matrix-vector products. ``P + σI``
 and ``Σ`` get a small regularization only if their Cholesky fails (singular
-S), which turns the step into an inexact Newton step.
+S), which turns the step into an inexact Newton step; in a proximal
+subproblem the next steps' ``Σ`` start at that regularization (a plain
+factorization is retried every ``_REG_RETRY`` steps), which saves a failing
+factorization per step.
 """
 
 from __future__ import annotations

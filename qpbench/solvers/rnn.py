@@ -27,7 +27,9 @@ Two modes (setting ``mode``):
        ``S ẏ = -γ Υ'(0) e``, which is (14) with its activation linearized
        at the equilibrium (``Υ'(0) = 2κ``); with ``α = 1`` it is the
        semismooth Newton step. ``α`` is chosen by Armijo backtracking on the
-       merit ``½‖e‖²`` (the Lyapunov function of the paper's Theorem 1).
+       merit ``½‖e‖²`` (the Lyapunov function of the paper's Theorem 1),
+       non-monotone: against the largest merit of the last 10 steps, so that
+       a step may cross the kinks of many rows at once.
        This phase is used while it is well posed, and left (without its
        result) as soon as ``P`` or a Schur complement of ``S`` is singular,
        the Newton step fails the line search or 50 steps have not converged.
@@ -51,7 +53,13 @@ Two modes (setting ``mode``):
     sides) constrain nothing; their multiplier stays 0 and they are left out
     of the Newton system and the duality gap (``φ_η(h_i, μ_i) = 0`` would
     drive ``μ_i`` to infinity). Both phases stop as soon as the three
-    residuals are below the tolerance.
+    residuals are below the tolerance. The gap is evaluated as the equal sum
+    ``xᵀr_d - λᵀ(Ax - b) + zᵀ(h - Gx)`` of small terms, and its test keeps a
+    margin for the round-off of the plain sum ``xᵀPx + qᵀx + bᵀλ + hᵀz``
+    (a few ulps of the sum of the terms' magnitudes, at most half the
+    tolerance), so that a caller evaluating it that way (qpsolvers) sees it
+    below the tolerance too unless its terms are so large that their
+    round-off alone exceeds it.
 
 ``"realtime"``
     The paper's use: the network evolves for a pseudo-time window ``window``
