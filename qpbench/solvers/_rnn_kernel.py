@@ -47,7 +47,10 @@ when a row first enters ``S`` and the entries of the Gram matrix ``VVᵀ`` are
 computed once per pair of rows within a call, so a Newton step costs a
 Cholesky factorization of ``Σ`` and a few matrix-vector products. ``P + σI``
 and ``Σ`` get a small regularization only if their Cholesky fails (singular
-S), which turns the step into an inexact Newton step.
+S), which turns the step into an inexact Newton step; in a proximal
+subproblem the next steps' ``Σ`` start at that regularization (a plain
+factorization is retried every ``_REG_RETRY`` steps), which saves a failing
+factorization per step.
 """
 
 from __future__ import annotations
@@ -94,6 +97,8 @@ INFO_SIZE = 20
 _INV_SQRT2 = 1.0 / math.sqrt(2.0)
 _DROP = 1e-10  # rows with D_s ≤ _DROP·D̃_μ are eliminated (an inexact step)
 _ARMIJO = 1e-4
+_NONMONOTONE = 10  # merits of the last steps the line search compares against
+_REG_RETRY = 3  # Newton steps between plain factorization attempts of a singular Schur complement
 # proximal loop (FBstab's defaults: delta = 0.2, inner tolerance in [1e-12, 1e-2])
 _INNER_DECREASE = 0.2
 _INNER_TOL_MIN = 1e-12
@@ -104,6 +109,9 @@ _MAX_INNER_ITERS = 50  # Newton steps per proximal subproblem (FBstab's max_inne
 _STALL_STEPS = 5
 _STALL_RATIO = 1e-3
 _CERT_TOL = 1e-8
+# relative round-off of a sum of float64 terms, per unit of the sum of their
+# magnitudes (a few units of 2⁻⁵³, for the gap test's margin)
+_GAP_ROUNDOFF = 4.0 * 2.0**-53
 PHASE1_ITERS = 50  # Newton steps of phase 1 of rnn_prox before the proximal loop
 # adaptive proximal weight: a subproblem whose Newton steps fail the line search
 # (gradient fallback steps) is ill-conditioned at this σ; the next one uses a
@@ -189,8 +197,12 @@ def _jac_diag(
 
 
 @njit(cache=True)
-def _chol(M: np.ndarray, reg0: float) -> tuple[np.ndarray, float]:
+def _chol(M: np.ndarray, reg0: float, skip_plain: bool = False) -> tuple[np.ndarray, float]:
     """Cholesky factor of ``M + reg·diag(M)``, increasing ``reg`` from 0 on failure.
+
+    With ``skip_plain`` the attempt with ``reg = 0`` is skipped (the first one
+    uses ``reg0``): a caller whose previous, similar matrix needed ``reg0``
+    saves a failing factorization.
 
     The regularization is relative to each diagonal entry (a row with a huge
     diagonal, e.g. a nearly inactive constraint, does not inflate the others'),
@@ -199,10 +211,11 @@ def _chol(M: np.ndarray, reg0: float) -> tuple[np.ndarray, float]:
     last resort).
     """
     k = M.shape[0]
-    try:
-        return np.linalg.cholesky(M), 0.0
-    except Exception:  # numba: LinAlgError is not typed
-        pass
+    if not skip_plain:
+        try:
+            return np.linalg.cholesky(M), 0.0
+        except Exception:  # numba: LinAlgError is not typed
+            pass
     top = 0.0
     for i in range(k):
         top = max(top, abs(M[i, i]))
@@ -302,6 +315,22 @@ def _bwd(LT: np.ndarray, r: np.ndarray, out: np.ndarray) -> None:
         for j in range(i + 1, k):
             t -= LT[i, j] * out[j]
         out[i] = t / LT[i, i]
+
+
+@njit(cache=True)
+def _bwd_lower(L: np.ndarray, r: np.ndarray) -> None:
+    """Solve ``Lᵀ out = r`` in place (``r`` becomes ``out``), reading rows of ``L``.
+
+    Column-oriented back substitution: no transposed copy of ``L`` is needed.
+    """
+    k = L.shape[0]
+    for i in range(k - 1, -1, -1):
+        t = r[i] / L[i, i]
+        r[i] = t
+        if t != 0.0:
+            Li = L[i]
+            for j in range(i):
+                r[j] -= Li[j] * t
 
 
 @njit(cache=True)
@@ -459,12 +488,16 @@ def _residuals(
     eta: float,
     res: tuple,
     unscale: tuple,
-) -> tuple[float, float, float, float, float, float]:
+) -> tuple[float, float, float, float, float, float, float]:
     """Residual ``r = e_σ(y; ȳ) - t`` into ``res = (r1, r2, r3, ŝ, Px)``.
 
-    Returns ``(merit, e_inf, prim, dual, gap, outer)``: ``½‖r‖²``, ``‖r‖∞``,
-    the primal residual, the dual residual and duality gap with ``μ₊``
-    (rows not ``live`` left out), and ``‖e(y)‖₂``, the unregularized error.
+    Returns ``(merit, e_inf, prim, dual, gap, outer, gap_margin)``: ``½‖r‖²``,
+    ``‖r‖∞``, the primal residual, the dual residual and duality gap with
+    ``μ₊`` (rows not ``live`` left out), ``‖e(y)‖₂``, the unregularized
+    error, and the round-off of the gap evaluated as the plain sum of its
+    terms ``xᵀPx + qᵀx + bᵀλ + hᵀμ₊`` (a few ulps of the sum of their
+    magnitudes; the convergence test keeps that margin, up to half the
+    tolerance, so that such an evaluation also passes).
     The three residuals are those of the unscaled problem when the data are
     an equilibrated copy: ``unscale = (d, e_a, e_g, c)`` multiplies the
     entries of the dual residual by ``d·c``, of the primal residual by
@@ -481,16 +514,22 @@ def _residuals(
     mi = mu.shape[0]
     Px[:] = P @ x
     prim = 0.0
+    # the gap xᵀPx + qᵀx + bᵀλ + hᵀμ₊ is evaluated as the equal sum of small
+    # terms xᵀr_d - λᵀ(Ax - b) + μ₊ᵀ(h - Gx) (r_d the dual residual with μ₊),
+    # whose round-off is far below that of the sum of its (possibly huge)
+    # terms; ``size`` is the sum of the magnitudes of those terms
     gap = 0.0
+    size = 0.0
     for j in range(n):
         r1[j] = Px[j] + q[j]
-        gap += x[j] * r1[j]
+        size += abs(x[j] * Px[j]) + abs(x[j] * q[j])
     if me > 0:
         _axpy_rows(A, lam, r1)
         r2[:] = A @ x - b
         for i in range(me):
             prim = max(prim, abs(r2[i]) * u_a[i])
-            gap += b[i] * lam[i]
+            gap -= lam[i] * r2[i]
+            size += abs(b[i] * lam[i])
     negative = False
     if mi > 0:
         s[:] = h - G @ x
@@ -498,7 +537,8 @@ def _residuals(
             if live[i]:
                 prim = max(prim, -s[i] * u_g[i])
                 if mu[i] > 0.0:
-                    gap += h[i] * mu[i]
+                    gap += mu[i] * s[i]
+                    size += abs(h[i] * mu[i])
                 elif mu[i] < 0.0:
                     negative = True
         _axpy_rows(G, mu, r1)
@@ -513,11 +553,16 @@ def _residuals(
         _axpy_rows(G, -mneg, dvec)
         for j in range(n):
             dual = max(dual, abs(dvec[j]) * u_d[j])
+            gap += x[j] * dvec[j]
     else:
         for j in range(n):
             dual = max(dual, abs(r1[j]) * u_d[j])
+            gap += x[j] * r1[j]
     dual *= u_c
+    # margin for the round-off of an evaluation of the gap as the plain sum of
+    # its terms (as qpsolvers does), at most half the value itself
     gap = abs(gap) * u_c
+    gap_margin = _GAP_ROUNDOFF * size * u_c
     outer = 0.0
     e_inf = 0.0
     merit = 0.0
@@ -551,7 +596,7 @@ def _residuals(
         merit += r3[i] * r3[i]
     if sigma == 0.0:
         outer = merit
-    return 0.5 * merit, e_inf, prim, dual, gap, math.sqrt(outer)
+    return 0.5 * merit, e_inf, prim, dual, gap, math.sqrt(outer), gap_margin
 
 
 @njit(cache=True)
@@ -564,10 +609,13 @@ def _newton_direction(
     live: np.ndarray,
     cache: tuple,
     step: tuple,
+    reg_hint: float,
 ) -> float:
     """Newton direction ``S_σ d = -r`` into ``step = (dx, dλ, dμ, Gdx)``.
 
     Returns the regularization added to the Schur complement (0 if none).
+    ``reg_hint > 0`` (the regularization the previous step needed) starts the
+    factorization at that regularization instead of trying none first.
     """
     _P, _q, A, _b, G, _h = qp
     r1, r2, r3, _s, _Px = res
@@ -598,14 +646,21 @@ def _newton_direction(
     gram = cache[C_GRAM]
     u1 = np.empty(n)
     _fwd(L, f1, u1)
-    W = np.empty((nb, n))
+    # Σ = [VVᵀ]_SS + diag(σ, C_S) and the right-hand side V_S u1 (rows of V
+    # read in place, no copy of V_S)
     Sig = np.empty((nb, nb))
+    rhs = np.empty(nb)
     for a in range(nb):
         ia = idx[a]
-        W[a] = V[ia]
+        g = gram[ia]
+        Sa = Sig[a]
         for c in range(nb):
-            Sig[a, c] = gram[ia, idx[c]]
-    rhs = W @ u1
+            Sa[c] = g[idx[c]]
+        va = V[ia]
+        t = 0.0
+        for j in range(n):
+            t += va[j] * u1[j]
+        rhs[a] = t
     for i in range(me):
         Sig[i, i] += sigma
         rhs[i] += r2[i]
@@ -613,12 +668,19 @@ def _newton_direction(
         i = idx[me + k] - me
         Sig[me + k, me + k] += dm[i] / ds[i]
         rhs[me + k] -= r3[i] / ds[i]
-    Ls, reg_s = _chol(Sig, 1e-13)
-    ytmp = np.empty(nb)
+    if reg_hint > 0.0:
+        Ls, reg_s = _chol(Sig, reg_hint, True)
+    else:
+        Ls, reg_s = _chol(Sig, 1e-13)
     nu = np.empty(nb)
-    _fwd(Ls, rhs, ytmp)
-    _bwd(np.ascontiguousarray(Ls.T), ytmp, nu)
-    u1 -= W.T @ nu
+    _fwd(Ls, rhs, nu)
+    _bwd_lower(Ls, nu)
+    for a in range(nb):
+        c = nu[a]
+        if c != 0.0:
+            va = V[idx[a]]
+            for j in range(n):
+                u1[j] -= c * va[j]
     _bwd(LT, u1, dx)
     for i in range(me):
         dlam[i] = nu[i]
@@ -827,8 +889,17 @@ def _newton_loop(
     start = info[INFO_SUB_START]
     prev_ei = math.inf
     slow = 0
+    # non-monotone line search (Grippo, Lampariello & Lucidi, SIAM J. Numer.
+    # Anal. 1986): a step is accepted against the largest merit of the last
+    # _NONMONOTONE steps, so that the Newton step may cross the kinks of many
+    # rows at once instead of being cut back to the first one
+    hist = np.full(_NONMONOTONE, -math.inf)
+    k_hist = 0
+    # a Schur complement that needed a regularization is usually followed by
+    # similar ones in the same subproblem: start their factorization there
+    reg_hint = 0.0
     while True:
-        merit, e_inf, prim, dual, gap, outer = _residuals(
+        merit, e_inf, prim, dual, gap, outer, gap_margin = _residuals(
             qp, y, ybar, sigma, target, live, eta, res, unscale
         )
         if info[INFO_SUB_OUTER0] < 0.0:
@@ -838,7 +909,8 @@ def _newton_loop(
             status = ST_NONFINITE
             break
         if use_spec:
-            if prim <= eps_p and dual <= eps_d and gap <= eps_g:
+            gap_tol = max(0.5 * eps_g, eps_g - gap_margin)
+            if prim <= eps_p and dual <= eps_d and gap <= gap_tol:
                 status = ST_CONVERGED
                 break
         elif e_inf <= tol_e:
@@ -862,15 +934,23 @@ def _newton_loop(
         info[INFO_ITERS] += 1
 
         _jac_diag(res[3], mu, eta, sigma, ds, dm)
-        reg_s = _newton_direction(qp, sigma, res, ds, dm, live, cache, step)
+        reg_s = _newton_direction(qp, sigma, res, ds, dm, live, cache, step, reg_hint)
+        if not strict:
+            # every _REG_RETRY-th step tries without regularization again
+            reg_hint = max(reg_s, 0.0) if info[INFO_ITERS] % _REG_RETRY != 0 else 0.0
         if strict and reg_s != 0.0:
             status = ST_STALLED
             break
         info[INFO_REG_S] = max(info[INFO_REG_S], reg_s)
         _direction_effect(qp, sigma, step, dr[0], dr[1])
         t3 = target[2]
+        hist[k_hist % _NONMONOTONE] = merit
+        k_hist += 1
+        m_ref = merit
+        for v in hist:
+            m_ref = max(m_ref, v)
         alpha = _line_search(
-            1.0, 2.0 * _ARMIJO * merit, merit, 40, res, step, dr, mu, sigma, t3, live, eta, trial
+            1.0, 2.0 * _ARMIJO * merit, m_ref, 40, res, step, dr, mu, sigma, t3, live, eta, trial
         )
         if strict and alpha == 0.0:
             status = ST_STALLED
