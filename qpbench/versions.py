@@ -182,21 +182,48 @@ def read_runs(folder: Path | str) -> list[dict[str, Any]]:
     return runs
 
 
+#: Result files of a results directory whose age says whether they predate its records.
+RESULT_FILES = ("results.parquet", "loop/summary.csv")
+
+
+def _unrecorded(folder: Path, runs: list[dict[str, Any]]) -> bool:
+    """Whether ``folder`` holds results written before its first run record."""
+    starts = []
+    for run in runs:
+        try:
+            starts.append(dt.datetime.fromisoformat(str(run["started"])).timestamp())
+        except (KeyError, ValueError):
+            continue
+    first = min(starts) if starts else None
+    for name in RESULT_FILES:
+        try:
+            written = (folder / name).stat().st_mtime
+        except OSError:
+            continue
+        if first is None or written < first - 1.0:
+            return True
+    return False
+
+
 def describe_runs(folders: Sequence[Path | str]) -> str:
     """The commits that made the results in ``folders``, for the report header.
 
-    ``"<sha> (solve, loop; 3 runs)"`` per commit, or ``"not recorded"``.
+    ``"<sha> (solve, loop; 3 runs)"`` per commit; results written before a folder's
+    first record (or without any) add ``"earlier results: not recorded"``.
     """
     by_commit: dict[str, list[str]] = {}
+    unrecorded = False
     for folder in folders:
-        for run in read_runs(folder):
+        runs = read_runs(folder)
+        unrecorded |= _unrecorded(Path(folder), runs)
+        for run in runs:
             commands = by_commit.setdefault(str(run.get("commit", "unknown")), [])
             commands.append(str(run.get("command", "?")).removeprefix("qpbench "))
-    if not by_commit:
-        return "not recorded"
     parts = []
     for commit, commands in by_commit.items():
         kinds = ", ".join(dict.fromkeys(commands))
         n = len(commands)
         parts.append(f"{commit} ({kinds}; {n} run{'s' if n != 1 else ''})")
+    if unrecorded or not parts:
+        parts.append("earlier results: not recorded" if parts else "not recorded")
     return "; ".join(parts)

@@ -120,6 +120,22 @@ def test_runs_are_recorded_and_named_in_the_header(tmp_path: Path) -> None:
     assert f"{commit} (solve, loop; 2 runs)" in line
 
 
+def test_results_older_than_the_first_record_are_named(tmp_path: Path) -> None:
+    import os
+
+    from qpbench.versions import describe_runs, record_run
+
+    results = tmp_path / "results"
+    (results / "loop").mkdir(parents=True)
+    (results / "loop" / "summary.csv").write_text("config\n")
+    os.utime(results / "loop" / "summary.csv", (1e9, 1e9))  # written in 2001
+    record_run(results, "qpbench beyond")
+    text = describe_runs([results])
+    assert "(beyond; 1 run)" in text and text.endswith("earlier results: not recorded")
+    os.utime(results / "loop" / "summary.csv")  # now: after the record
+    assert "not recorded" not in describe_runs([results])
+
+
 def test_results_without_run_records_say_so(tmp_path: Path) -> None:
     from qpbench.report import write_report
 
