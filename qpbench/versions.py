@@ -24,6 +24,9 @@ logger = logging.getLogger(__name__)
 
 #: File of run records in a results directory (JSON lines).
 RUNS_FILE = "runs.jsonl"
+#: What a run's results depend on in a checkout: the package and the problem files
+#: (scenarios, sweeps, test sets). Changes elsewhere (reports, notes) do not count.
+CODE_DIRS = (Path(__file__).resolve().parent, Path(__file__).resolve().parents[1] / "problems")
 
 #: Packages whose versions go into manifests and reports.
 VERSIONED_PACKAGES = (
@@ -81,7 +84,9 @@ def _is_under(path: Path, folders: Sequence[Path]) -> bool:
     return any(path == folder or folder in path.parents for folder in folders)
 
 
-def git_commit(ignore: Sequence[Path] = (), where: Path | None = None) -> str:
+def git_commit(
+    ignore: Sequence[Path] = (), where: Path | None = None, only: Sequence[Path] | None = None
+) -> str:
     """The commit of the qpbench source tree, and whether it has uncommitted changes.
 
     Parameters
@@ -91,6 +96,9 @@ def git_commit(ignore: Sequence[Path] = (), where: Path | None = None) -> str:
         results directories: a run rewrites tracked files there itself).
     where
         A folder of the checkout to describe (default: the qpbench source tree).
+    only
+        If given, only changes under these folders count (a run record checks the
+        code that ran, not the reports or notes beside it).
 
     Returns
     -------
@@ -125,6 +133,9 @@ def git_commit(ignore: Sequence[Path] = (), where: Path | None = None) -> str:
     root = Path(top).resolve()
     folders = [Path(folder).resolve() for folder in ignore]
     changed = [p for p in _changed_paths(dirty.stdout) if not _is_under(root / p, folders)]
+    if only is not None:
+        keep = [Path(folder).resolve() for folder in only]
+        changed = [p for p in changed if _is_under(root / p, keep)]
     inside = sorted({_relative(folder, root) for folder in folders if _is_under(folder, [root])})
     state = "with uncommitted changes" if changed else "clean"
     if inside:
@@ -155,7 +166,7 @@ def record_run(folder: Path | str, command: str) -> None:
         "started": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "command": command,
         "qpbench": package_versions(["qpbench"])["qpbench"],
-        "commit": git_commit([folder]),
+        "commit": git_commit([folder], only=CODE_DIRS),
     }
     try:
         folder.mkdir(parents=True, exist_ok=True)

@@ -71,6 +71,15 @@ def test_relative_report_folder_and_folders_outside(repo: Path, monkeypatch, tmp
     assert text == f"{_sha(repo)} (clean; `reports/` not checked: this run writes there)"
 
 
+def test_only_the_code_folders_count_for_a_run_record(repo: Path) -> None:
+    (repo / "reports" / "report.md").write_text("# new\n")
+    assert git_commit(where=repo, only=[repo / "src"]) == _sha(repo)
+    (repo / "src").mkdir(exist_ok=True)
+    (repo / "src.py").write_text("x = 3\n")  # outside src/: still not counted
+    assert git_commit(where=repo, only=[repo / "src"]) == _sha(repo)
+    assert "with uncommitted changes" in git_commit(where=repo, only=[repo])
+
+
 def test_a_rename_out_of_the_report_folder_counts(repo: Path) -> None:
     _git(repo, "mv", "reports/report.md", "moved.md")
     assert "with uncommitted changes" in git_commit([repo / "reports"], where=repo)
