@@ -110,6 +110,13 @@ def test_runner_records_failures_and_resumes(tmp_path: Path) -> None:
     keys = [(r["problem"], r["solver"], r["level"]) for r in rows]
     assert len(keys) == len(set(keys)) == 9
 
+    # every run into the folder is listed, and the report says its rows mix runs
+    from qpbench.bench.beyond_results import read_meta
+
+    assert len(read_meta(path.parent)["commands"]) == 3
+    text, _ = section_beyond([tmp_path / "res"], tmp_path / "rep", False)
+    assert "Produced by 3 runs into one folder" in text and "different times" in text
+
     # rows at another time limit are not resumed as if they were comparable
     with pytest.raises(QPBenchError, match=r"time limit of 0\.5 s, not 2 s"):
         run_beyond(replace(config, time_limit=2.0))

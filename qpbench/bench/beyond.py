@@ -40,7 +40,7 @@ from typing import Any
 import qpsolvers
 
 from qpbench.bench import validity
-from qpbench.bench.beyond_results import BEYOND_DIR, RESULTS_FILE, BeyondStore
+from qpbench.bench.beyond_results import BEYOND_DIR, RESULTS_FILE, BeyondStore, read_meta
 from qpbench.bench.runner import RunSummary, SolverChoice, resolve_solvers, split_list
 from qpbench.bench.worker import SolveTask, Worker
 from qpbench.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, QPBenchError, one_line
@@ -326,13 +326,20 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
                 f"{store.path}: holds rows at a time limit of {', '.join(other)} s, not "
                 f"{config.time_limit:g} s; rerun with that --time-limit or another --out"
             )
+        earlier = read_meta(folder)
+        commands = list(earlier.get("commands") or [earlier.get("command", "")])
+        skipped = {name: reason for name, reason in earlier.get("skipped_solvers") or []}
+        skipped.update(summary.skipped_solvers)
+        for choice in solvers:  # it runs now
+            skipped.pop(choice.name, None)
         store.write_meta(
             {
                 "command": config.command(),
+                "commands": [c for c in commands if c] + [config.command()],
                 "problems": str(config.problems),
                 "time_limit": config.time_limit,
                 "workers": config.workers,
-                "skipped_solvers": summary.skipped_solvers,
+                "skipped_solvers": sorted(skipped.items()),
             }
         )
         jobs: queue.Queue[tuple[_Problem, list[tuple[SolverChoice, str]]]] = queue.Queue()

@@ -24,6 +24,7 @@ from qpbench.report.markdown import markdown_table
 from qpbench.report.plots import FigureWriter
 from qpbench.report.stats import shifted_geometric_mean
 from qpbench.solvers.settings import SOLVERS
+from qpbench.versions import read_runs
 
 logger = logging.getLogger(__name__)
 
@@ -139,12 +140,29 @@ def section_beyond(
         )
     meta = read_meta(path.parent)
     command = meta.get("command", COMMAND)
+    commands = meta.get("commands") or [command]
+    recorded = [r for r in read_runs(path.parents[1]) if r.get("command") == "qpbench beyond"]
+    runs = len(commands)
     n_problems = df["problem"].nunique()
     limits = ", ".join(f"{v:g}" for v in sorted(df["time_limit"].dropna().unique()))
     levels = _levels(df)
     parts = [
         head,
-        f"Produced by `{command}`: {n_problems} problems of the dense subset of "
+        (
+            f"Produced by `{command}`"
+            if runs == 1 and len(recorded) <= 1
+            else (
+                f"Produced by {runs} runs into one folder ("
+                + "; ".join(f"`{c}`" for c in commands)
+                + ")"
+                if runs > 1
+                else f"Produced by several runs into one folder (the latest: `{command}`; "
+                "the header names the recorded ones)"
+            )
+            + ", whose rows were timed at different times: a ratio between rows of two "
+            "runs also carries any change of the machine's speed between them"
+        )
+        + f": {n_problems} problems of the dense subset of "
         "Maros-Meszaros (`problems/maros_meszaros_dense/`, n and constraints ≤ 1000), "
         "one cold call per problem, solver and settings level, each in a worker process "
         f"with a wall-clock limit of {limits} s. Success: status `solved` and primal "
