@@ -162,22 +162,20 @@ def test_interrupted_dump_keeps_its_files_and_an_index(tmp_path):
     import time
 
     cmd = [sys.executable, "-m", "qpbench", "dump", "experiment", "--out", str(tmp_path)]
-    proc = subprocess.Popen([*cmd, "--no-progress"], stderr=subprocess.PIPE, text=True)
+    # A suite started in the background (``tox &``) inherits SIGINT ignored, and so would
+    # the dump: give it the default disposition, as a terminal gives a foreground job.
+    proc = subprocess.Popen(
+        [*cmd, "--no-progress"],
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     folder = tmp_path / "experiment"
     deadline = time.time() + 120
     while time.time() < deadline and len(list(folder.glob("step_*.npz"))) < 50:
         time.sleep(0.2)
     assert proc.poll() is None, "the dump ended before it could be interrupted"
-    # In two full-suite runs one SIGINT was not acted on and the dump ran to its end
-    # (alone, this test always passed; the cause is not found): send it again until
-    # the process reacts, as a user presses Ctrl-C again.
-    for _ in range(15):
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=3.0)
-            break
-        except subprocess.TimeoutExpired:
-            continue
+    proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     manifest = json.loads((folder / "manifest.json").read_text())
