@@ -121,6 +121,9 @@ def test_runner_records_failures_and_resumes(tmp_path: Path) -> None:
     with pytest.raises(QPBenchError, match=r"time limit of 0\.5 s, not 2 s"):
         run_beyond(replace(config, time_limit=2.0))
     assert len(_csv_rows(path)) == 9  # nothing lost
+    from qpbench.versions import read_runs
+
+    assert len(read_runs(tmp_path / "res")) == 3  # and the refused run is not recorded
 
 
 def _synthetic(path: Path) -> None:

@@ -318,7 +318,6 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
         summary.nothing_to_run = True
         return summary
     store = BeyondStore(folder)
-    record_run(config.out, "qpbench beyond")
     try:
         other = sorted(t for t in store.time_limits if float(t) != config.time_limit)
         if other:
@@ -326,6 +325,7 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
                 f"{store.path}: holds rows at a time limit of {', '.join(other)} s, not "
                 f"{config.time_limit:g} s; rerun with that --time-limit or another --out"
             )
+        record_run(config.out, "qpbench beyond")  # a refused run records nothing
         earlier = read_meta(folder)
         commands = list(earlier.get("commands") or [earlier.get("command", "")])
         skipped = {name: reason for name, reason in earlier.get("skipped_solvers") or []}
