@@ -205,3 +205,11 @@ def test_qpbenchmark_test_set_reads_the_subset() -> None:
     high = test_set.solver_settings["high_accuracy"]
     assert high["rnn"]["eps_abs"] == 1e-9 and high["rnn"]["max_iter"] == 100_000
     assert {"rnn", "dnn"} <= set(test_set.solvers)
+
+
+def test_command_names_the_cluster_as_asked_not_its_transient_address() -> None:
+    address = "tcp://127.0.0.1:40123"
+    local = BeyondConfig(cluster=address, cluster_spec="local", workers=2)
+    assert local.command() == "qpbench beyond --out results --workers 2"
+    remote = BeyondConfig(cluster=address)
+    assert remote.command() == f"qpbench beyond --out results --cluster {address}"

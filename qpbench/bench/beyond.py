@@ -99,6 +99,10 @@ class BeyondConfig:
         cluster's Dask workers).
     cluster
         ``local`` or a Dask scheduler address: run on Dask (None: here).
+    cluster_spec
+        The cluster as the user asked for it (``local`` or an address), for
+        :meth:`command`; None: ``cluster``. A local cluster started for the
+        run has a transient address that would not start one again.
     only
         Run only these problems (default: all of the subset).
     max_size
@@ -114,6 +118,7 @@ class BeyondConfig:
     time_limit: float = DEFAULT_TIME_LIMIT
     workers: int = 1
     cluster: str | None = None
+    cluster_spec: str | None = None
     only: tuple[str, ...] = ()
     max_size: int | None = None
     progress: bool = True
@@ -129,8 +134,9 @@ class BeyondConfig:
             parts.append("--solvers " + " ".join(self.solvers))
         if self.time_limit != DEFAULT_TIME_LIMIT:
             parts.append(f"--time-limit {self.time_limit:g}")
-        if self.cluster is not None and self.cluster != "local":
-            parts.append(f"--cluster {self.cluster}")
+        spec = self.cluster_spec or self.cluster
+        if spec is not None and spec != "local":
+            parts.append(f"--cluster {spec}")
         if self.workers != 1:
             parts.append(f"--workers {self.workers}")
         if self.only:
@@ -334,7 +340,6 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
             skipped.pop(choice.name, None)
         store.write_meta(
             {
-                "command": config.command(),
                 "commands": [c for c in commands if c] + [config.command()],
                 "problems": str(config.problems),
                 "time_limit": config.time_limit,

@@ -139,8 +139,10 @@ def section_beyond(
             [],
         )
     meta = read_meta(path.parent)
-    command = meta.get("command", COMMAND)
-    commands = meta.get("commands") or [command]
+    # "commands": every run into the folder, oldest first ("command": the one
+    # run of a folder written before runs were listed)
+    commands = meta.get("commands") or [meta.get("command", COMMAND)]
+    command = commands[-1]
     recorded = [r for r in read_runs(path.parents[1]) if r.get("command") == "qpbench beyond"]
     runs = len(commands)
     n_problems = df["problem"].nunique()
