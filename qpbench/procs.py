@@ -14,6 +14,9 @@ killer), the child then ends too, instead of living on under PID 1:
 The child ignores SIGINT and SIGTERM: a Ctrl-C or a ``kill`` of the whole
 process group reaches the parent as well, and the parent decides how to stop
 (finish the files in flight, write the manifest, kill the child).
+
+Processes that run solvers start with :func:`start_solver_child`, which also
+sends their stdout to the null device (:func:`silence_stdout`).
 """
 
 from __future__ import annotations
@@ -98,6 +101,13 @@ def silence_stdout() -> None:
         os.dup2(devnull, 1)
     finally:
         os.close(devnull)
+
+
+def start_solver_child() -> None:
+    """Start-up of a process that runs solvers: :func:`die_with_parent`, then
+    :func:`silence_stdout` (the solve worker, the closed-loop runs)."""
+    die_with_parent()  # ignores SIGINT and SIGTERM: the parent decides when to stop
+    silence_stdout()  # solvers' C printouts would break into the progress bar
 
 
 def close_fds(*handles: object) -> None:

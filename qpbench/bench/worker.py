@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 import qpsolvers
 
-from qpbench.procs import die_with_parent, silence_stdout
+from qpbench.procs import start_solver_child
 
 logger = logging.getLogger(__name__)
 
@@ -284,8 +284,7 @@ def _child_reference(conn: Connection, path: str, state: dict[str, Any]) -> dict
 
 def _child_main(conn: Connection) -> None:
     """Entry point of the worker process."""
-    die_with_parent()  # ignores SIGINT and SIGTERM: the parent handles them
-    silence_stdout()  # solvers' C printouts would break into the progress bar
+    start_solver_child()  # dies with the parent, ignores SIGINT/SIGTERM, stdout to /dev/null
     warnings.simplefilter("ignore")
     logging.disable(logging.WARNING)
     import qpsolvers

@@ -29,7 +29,7 @@ from qpbench.fileio import FolderLock, write_atomic
 from qpbench.loop.metrics import LoopMetrics
 from qpbench.loop.solver import LoopSolver
 from qpbench.model.scenario import Scenario, load_scenario
-from qpbench.procs import die_with_parent, silence_stdout
+from qpbench.procs import start_solver_child
 from qpbench.solvers.settings import SOLVERS, runs_on
 from qpbench.versions import record_run
 
@@ -239,8 +239,7 @@ def _run_one(
     scenario_path: str | Scenario, config_name: str, record_path: str, stop: float | None
 ) -> None:
     """Child process: run one loop, write its record and a metrics JSON beside it."""
-    die_with_parent()  # ignores SIGINT and SIGTERM: the parent decides
-    silence_stdout()  # solvers' C printouts would break into the progress bar
+    start_solver_child()  # dies with the parent, ignores SIGINT/SIGTERM, stdout to /dev/null
     from qpbench.loop.simulate import simulate
     from qpbench.solvers import register_mpc_solvers, register_solvers, warm_up
 
