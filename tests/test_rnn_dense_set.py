@@ -132,3 +132,30 @@ def test_solution_unchanged_by_the_blas_threads() -> None:
         b = rnn_solve_problem(problem, eps_abs=EPS)
     assert a.extras["status"] == b.extras["status"] == "solved"
     assert np.max(np.abs(a.x - b.x)) <= 1e-9 * max(1.0, float(np.max(np.abs(a.x))))
+
+
+def test_primal_weight_keeps_a_far_travelling_lp_like_qp_short() -> None:
+    """QISRAEL (LP-like, x and z in the hundreds and thousands) within 1500 Newton steps.
+
+    With one proximal weight for x and the multipliers (1e-8) the steps on
+    it are cut to tiny lengths and it takes over 3000; with the primal weight
+    ``sigma_primal`` (3e-6) about 500. Counted in steps, not timed.
+    """
+    from qpbench.instances.dense_sets import DENSE_DIR, read_mat_problem
+
+    problem = read_mat_problem(DENSE_DIR / "QISRAEL.mat")
+    sol = rnn_solve_problem(problem, eps_abs=1e-6, max_iter=1500)
+    assert sol.extras["status"] == "solved", sol.extras
+    assert sol.extras["iterations"] <= 1500
+    for value in (sol.primal_residual(), sol.dual_residual(), sol.duality_gap()):
+        assert value <= 1e-6, sol.extras
+    ref = qpsolvers.solve_problem(problem, "piqp", eps_abs=1e-9, eps_rel=0.0)
+    assert ref.found
+    obj, ref_obj = _objective(problem, sol.x), _objective(problem, ref.x)
+    assert abs(obj - ref_obj) <= OBJ_TOL * max(1.0, abs(ref_obj))
+
+
+@pytest.mark.parametrize("key", ["sigma", "sigma_primal"])
+def test_non_positive_proximal_weight_is_a_param_error(key: str) -> None:
+    with pytest.raises(qpsolvers.ParamError, match=key):
+        rnn_solve_problem(degenerate_lp_qp(0), **{key: 0.0})

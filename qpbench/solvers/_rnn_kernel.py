@@ -483,6 +483,7 @@ def _residuals(
     y: tuple,
     ybar: tuple,
     sigma: float,
+    sigma_x: float,
     target: tuple,
     live: np.ndarray,
     eta: float,
@@ -569,7 +570,7 @@ def _residuals(
     if sigma > 0.0:
         for j in range(n):
             outer += r1[j] * r1[j]
-            r1[j] += sigma * (x[j] - xb[j])
+            r1[j] += sigma_x * (x[j] - xb[j])
         for i in range(me):
             outer += r2[i] * r2[i]
             r2[i] -= sigma * (lam[i] - lb[i])
@@ -702,6 +703,7 @@ def _newton_direction(
 def _gradient_direction(
     qp: tuple,
     sigma: float,
+    sigma_x: float,
     res: tuple,
     ds: np.ndarray,
     dm: np.ndarray,
@@ -714,7 +716,7 @@ def _gradient_direction(
     dx, dlam, dmu, Gdx = step
     me = dlam.shape[0]
     mi = dmu.shape[0]
-    gx = P @ r1 + sigma * r1
+    gx = P @ r1 + sigma_x * r1
     if me > 0:
         gx += A.T @ r2
         dlam[:] = -(A @ r1 - sigma * r2)
@@ -736,15 +738,15 @@ def _gradient_direction(
 
 @njit(cache=True)
 def _direction_effect(
-    qp: tuple, sigma: float, step: tuple, dr1: np.ndarray, dr2: np.ndarray
+    qp: tuple, sigma: float, sigma_x: float, step: tuple, dr1: np.ndarray, dr2: np.ndarray
 ) -> None:
     """Change of the (affine) blocks ``e1, e2`` of ``e_σ`` along ``step``."""
     P, _q, A, _b, G, _h = qp
     dx, dlam, dmu, _Gdx = step
     dr1[:] = P @ dx
-    if sigma != 0.0:
+    if sigma_x != 0.0:
         for j in range(dx.shape[0]):
-            dr1[j] += sigma * dx[j]
+            dr1[j] += sigma_x * dx[j]
     if A.shape[0] > 0:
         _axpy_rows(A, dlam, dr1)
         dr2[:] = A @ dx - sigma * dlam
@@ -846,6 +848,7 @@ def _newton_loop(
     y: tuple,
     ybar: tuple,
     sigma: float,
+    sigma_x: float,
     target: tuple,
     live: np.ndarray,
     eta: float,
@@ -900,7 +903,7 @@ def _newton_loop(
     reg_hint = 0.0
     while True:
         merit, e_inf, prim, dual, gap, outer, gap_margin = _residuals(
-            qp, y, ybar, sigma, target, live, eta, res, unscale
+            qp, y, ybar, sigma, sigma_x, target, live, eta, res, unscale
         )
         if info[INFO_SUB_OUTER0] < 0.0:
             info[INFO_SUB_OUTER0] = outer
@@ -942,7 +945,7 @@ def _newton_loop(
             status = ST_STALLED
             break
         info[INFO_REG_S] = max(info[INFO_REG_S], reg_s)
-        _direction_effect(qp, sigma, step, dr[0], dr[1])
+        _direction_effect(qp, sigma, sigma_x, step, dr[0], dr[1])
         t3 = target[2]
         hist[k_hist % _NONMONOTONE] = merit
         k_hist += 1
@@ -959,11 +962,11 @@ def _newton_loop(
             info[INFO_ALPHA_SUM] += alpha
         else:
             info[INFO_GRAD_STEPS] += 1
-            gn2 = _gradient_direction(qp, sigma, res, ds, dm, live, step)
+            gn2 = _gradient_direction(qp, sigma, sigma_x, res, ds, dm, live, step)
             if gn2 == 0.0 or not np.isfinite(gn2):
                 status = ST_STALLED
                 break
-            _direction_effect(qp, sigma, step, dr[0], dr[1])
+            _direction_effect(qp, sigma, sigma_x, step, dr[0], dr[1])
             alpha = _line_search(
                 2.0 * merit / gn2, _ARMIJO * gn2, merit, 60, res, step, dr, mu, sigma, t3,
                 live, eta, trial,
@@ -1011,7 +1014,9 @@ def rnn_newton(
     tols = (tol_e, 0.0, 0.0, 0.0, False, 0.0, False)
     n, me, mi = y[0].shape[0], y[1].shape[0], y[2].shape[0]
     unscale = (np.ones(n), np.ones(me), np.ones(mi), 1.0)
-    _newton_loop(qp, y, y, 0.0, target, live, eta, tols, max_iter, info, dir_out, cache, unscale)
+    _newton_loop(
+        qp, y, y, 0.0, 0.0, target, live, eta, tols, max_iter, info, dir_out, cache, unscale
+    )
 
 
 @njit(cache=True)
@@ -1020,6 +1025,7 @@ def rnn_prox(
     y: tuple,
     ybar: tuple,
     sigma: float,
+    sigma_primal: float,
     eta: float,
     eps: tuple,
     max_iter: int,
@@ -1055,14 +1061,17 @@ def rnn_prox(
         A copy of the initial ``y``; the proximal centre in phase 2 (updated
         in place).
     sigma :
-        Proximal weight σ > 0 of phase 2 (same units as ``P``): the value of
-        the first subproblem and the reference of the adaptive weight
-        (``info[INFO_SIGMA]``). A subproblem that needed gradient fallback
+        Proximal weight σ > 0 of the multipliers in phase 2 (same units as
+        ``P``): the value of the first subproblem and the reference of the
+        adaptive weight (``info[INFO_SIGMA]``). A subproblem that needed gradient fallback
         steps multiplies it by ``_SIGMA_UP`` for the next one (up to
         ``_SIGMA_MAX·max(1, max_j P_jj)``); one solved without them (and
         before the inner step cap) by ``_SIGMA_DOWN``, down to
         ``_SIGMA_MIN·sigma`` (larger proximal steps where the multipliers are
         large and far from the start).
+    sigma_primal :
+        Proximal weight σ_x > 0 of ``x`` in the first subproblem; later ones
+        keep the ratio ``σ_x / σ = sigma_primal / sigma``.
     eta :
         η of φ_η.
     eps :
@@ -1101,7 +1110,7 @@ def rnn_prox(
             tols = (0.0, eps_p, eps_d, eps_g, True, 0.0, True)
             budget = min(max_iter, PHASE1_ITERS)
             status = _newton_loop(
-                qp, y, y, 0.0, zeros, live, eta, tols, budget, info, dir_out, cache, unscale
+                qp, y, y, 0.0, 0.0, zeros, live, eta, tols, budget, info, dir_out, cache, unscale
             )
             if status == ST_CONVERGED or (status == ST_MAX_ITER and budget == max_iter):
                 return
@@ -1119,7 +1128,9 @@ def rnn_prox(
     for j in range(n):
         p_scale = max(p_scale, abs(P[j, j]))
     sigma_max = max(sigma, _SIGMA_MAX * p_scale)
-    info[INFO_REG_P] = _factor_p(P, sig, cache)
+    # the primal weight follows the dual one at the requested ratio
+    ratio = sigma_primal / sigma
+    info[INFO_REG_P] = _factor_p(P, sig * ratio, cache)
     _start_call(A, G, cache)
     norms = data_norms(P, q, A, b, G, h)
     inner_tol = info[INFO_INNER_TOL]
@@ -1129,8 +1140,9 @@ def rnn_prox(
         tols = (0.0, eps_p, eps_d, eps_g, True, inner_tol, False)
         before = info[INFO_ITERS]
         status = _newton_loop(
-            qp, y, ybar, sig, zeros, live, eta, tols, max_iter, info, dir_out, cache, unscale
-        )
+            qp, y, ybar, sig, sig * ratio, zeros, live, eta, tols, max_iter, info, dir_out,
+            cache, unscale,
+        )  # fmt: skip
         if status != ST_SUBPROBLEM_DONE:
             break
         info[INFO_PROX_ITERS] += 1
@@ -1163,7 +1175,7 @@ def rnn_prox(
         if new_sig != sig:
             sig = new_sig
             info[INFO_SIGMA] = sig
-            info[INFO_REG_P] = _factor_p(P, sig, cache)
+            info[INFO_REG_P] = _factor_p(P, sig * ratio, cache)
             _start_call(A, G, cache)
         info[INFO_SUB_START] = info[INFO_ITERS]
         info[INFO_SUB_OUTER0] = -1.0

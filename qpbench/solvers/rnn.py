@@ -36,12 +36,14 @@ Two modes (setting ``mode``):
     2. Otherwise, a proximal-point loop as in FBstab
        (https://github.com/dliaomcp/fbstab): from the initial state, each
        outer iteration solves the regularized system ``e_σ(y; ȳ) = 0``
-       (``σ(x - x̄)`` added to ``e1``, ``-σ(λ - λ̄)`` to ``e2`` and
+       (``σ_x(x - x̄)`` added to ``e1``, ``-σ(λ - λ̄)`` to ``e2`` and
        ``σ(μ - μ̄)`` to the slack in ``e3``; σ starts at ``sigma``, default
        1e-8, and adapts: ×10 after a subproblem whose Newton steps failed the
        line search, ×0.1 after a well-solved one, within ``[1e-2·sigma,
-       1e-4·max(1, max P_jj)]``) by the same damped Newton method (gradient
-       steps ``-Sᵀe`` as a fallback), then sets ``ȳ ← y``. The regularized system has a unique
+       1e-4·max(1, max P_jj)]``; σ_x starts at ``sigma_primal``, default
+       3e-6, and keeps its ratio to σ) by the same damped Newton method
+       (gradient steps ``-Sᵀe`` as a fallback), then sets ``ȳ ← y``. The
+       regularized system has a unique
        root for every convex QP, so this converges for a semidefinite ``P``
        (LPs included), dependent or zero rows and non-unique multipliers. On
        an infeasible or unbounded problem the iterates diverge and their
@@ -200,9 +202,16 @@ class RNNSettings:
     window : pseudo-time integrated per call in real-time mode, s (the
         sampling interval τ).
     max_substeps : maximum number of window halvings in real-time mode.
-    sigma : initial proximal weight σ of the second phase of the converged
-        mode (same units as ``P``; adapted per subproblem, see the module
-        docstring).
+    sigma : initial proximal weight σ of the multipliers in the second phase
+        of the converged mode (same units as ``P``; adapted per subproblem,
+        see the module docstring).
+    sigma_primal : initial proximal weight σ_x of ``x`` in that phase (same
+        units as ``P``); it follows σ's adaptation at the ratio
+        ``sigma_primal / sigma``. Larger than σ by default: a weak primal
+        weight lets ``x`` run far along the null space of a semidefinite
+        ``P`` (LP-like problems), where the Newton steps then cross the kinks
+        of many rows and are cut to tiny lengths; a weak dual weight lets the
+        multipliers grow as far as they must (some problems need 1e8).
     scaling : number of Ruiz equilibration iterations applied before a
         converged-mode solve (0: none; the residuals are always those of the
         problem as given). Worth it on badly scaled data; the RHC QPs are
@@ -226,6 +235,7 @@ class RNNSettings:
     window: float = 0.01
     max_substeps: int = 10
     sigma: float = 1e-8
+    sigma_primal: float = 3e-6
     scaling: int = 0
     reuse_factors: bool = False
     init_y: np.ndarray | None = None
@@ -246,6 +256,10 @@ class RNNSettings:
         if st.mode != "converged" and st.mode != "realtime":
             raise qpsolvers.ParamError(
                 f"rnn: mode must be 'converged' or 'realtime', not {st.mode!r}"
+            )
+        if not (st.sigma > 0.0 and st.sigma_primal > 0.0):
+            raise qpsolvers.ParamError(
+                f"rnn: sigma and sigma_primal must be > 0, got {st.sigma} and {st.sigma_primal}"
             )
         if not 0.0 < st.eta < 1.0:
             raise qpsolvers.ParamError(f"rnn: eta must be in (0, 1), got {st.eta}")
@@ -339,7 +353,10 @@ def _run_converged(
     ybar = (x.copy(), lam.copy(), mu.copy())
     eps = (tol, tol, tol)
     if st.time_limit is None:
-        rnn_prox(data, y, ybar, st.sigma, st.eta, eps, st.max_iter, info, direction, cache, unscale)
+        rnn_prox(
+            data, y, ybar, st.sigma, st.sigma_primal, st.eta, eps, st.max_iter, info,
+            direction, cache, unscale,
+        )  # fmt: skip
     else:
         start = time.perf_counter()
         deadline = start + st.time_limit
@@ -348,7 +365,10 @@ def _run_converged(
             # resumable: the phase, the proximal centre and the counters carry
             # over; chunks sized to about a quarter of the time left
             budget = min(int(info[INFO_ITERS]) + chunk, st.max_iter)
-            rnn_prox(data, y, ybar, st.sigma, st.eta, eps, budget, info, direction, cache, unscale)
+            rnn_prox(
+                data, y, ybar, st.sigma, st.sigma_primal, st.eta, eps, budget, info,
+                direction, cache, unscale,
+            )  # fmt: skip
             if info[INFO_STATUS] != ST_MAX_ITER or info[INFO_ITERS] >= st.max_iter:
                 break
             now = time.perf_counter()
@@ -473,7 +493,8 @@ def rnn_solve_problem(
         See :class:`RNNSettings`: ``mode`` (``"converged"`` | ``"realtime"``),
         ``eps_abs``, ``eps_rel``, ``max_iter``, ``time_limit`` (s), ``gamma``
         (1/s), ``kappa``, ``eta``, ``window`` (s), ``max_substeps``,
-        ``sigma``, ``scaling``, ``reuse_factors``, ``init_y``, ``init_z``, ``init_z_box``.
+        ``sigma``, ``sigma_primal``, ``scaling``, ``reuse_factors``, ``init_y``,
+        ``init_z``, ``init_z_box``.
 
     Returns
     -------
