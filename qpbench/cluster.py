@@ -220,6 +220,19 @@ def _worker_env() -> dict[str, str]:
     return env
 
 
+#: Scheduler addresses of the local clusters this process has open.
+_STARTED_HERE: set[str] = set()
+
+
+def as_asked(address: str | None) -> str | None:
+    """``local`` for a local cluster this process started, else ``address`` itself.
+
+    For command lines recorded with results: a local cluster's ``tcp://`` address
+    is transient and would not start one again.
+    """
+    return LOCAL if address in _STARTED_HERE else address
+
+
 @contextlib.contextmanager
 def open_cluster(spec: str, workers: int | None = None) -> Iterator[Cluster]:
     """Start (``local``) or connect to (``tcp://…``) a cluster; close it at the end.
@@ -252,6 +265,7 @@ def open_cluster(spec: str, workers: int | None = None) -> Iterator[Cluster]:
             with dask.config.set(QUIET_DASK):
                 client = Client(local)
             address = local.scheduler_address
+            _STARTED_HERE.add(address)
         else:
             try:
                 with dask.config.set(QUIET_DASK):
@@ -270,6 +284,7 @@ def open_cluster(spec: str, workers: int | None = None) -> Iterator[Cluster]:
                 client.close()
     finally:
         if local is not None:
+            _STARTED_HERE.discard(local.scheduler_address)
             with contextlib.suppress(Exception):
                 local.close()
 

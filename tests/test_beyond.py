@@ -207,9 +207,25 @@ def test_qpbenchmark_test_set_reads_the_subset() -> None:
     assert {"rnn", "dnn"} <= set(test_set.solvers)
 
 
-def test_command_names_the_cluster_as_asked_not_its_transient_address() -> None:
+def test_command_names_the_cluster_as_asked_not_its_transient_address(monkeypatch) -> None:
+    from qpbench import cluster
+
     address = "tcp://127.0.0.1:40123"
-    local = BeyondConfig(cluster=address, cluster_spec="local", workers=2)
-    assert local.command() == "qpbench beyond --out results --workers 2"
-    remote = BeyondConfig(cluster=address)
-    assert remote.command() == f"qpbench beyond --out results --cluster {address}"
+    config = BeyondConfig(cluster=address, workers=2)
+    # a scheduler this process did not start: its address is how to reach it again
+    assert config.command() == f"qpbench beyond --out results --cluster {address} --workers 2"
+    # a local cluster this process started (as ``qpbench beyond`` or ``qpbench all``
+    # with --workers K do): its address is transient
+    monkeypatch.setattr(cluster, "_STARTED_HERE", {address})
+    assert config.command() == "qpbench beyond --out results --workers 2"
+
+
+def test_run_commands_reads_both_run_json_forms() -> None:
+    from qpbench.bench.beyond_results import run_commands
+
+    assert run_commands({"commands": ["qpbench beyond --out a", "qpbench beyond --out b"]}) == [
+        "qpbench beyond --out a",
+        "qpbench beyond --out b",
+    ]
+    assert run_commands({"command": "qpbench beyond --out a"}) == ["qpbench beyond --out a"]
+    assert run_commands({}) == []

@@ -239,6 +239,11 @@ def test_beyond_on_the_cluster_gives_the_serial_rows(
     assert len(tables[0]) == 2 * 2 * 3
     pd.testing.assert_frame_equal(tables[0], tables[1])
     assert set(tables[1][tables[1].solver == "segv"].status) == {"crashed"}
+    from qpbench.bench.beyond_results import read_meta
+
+    # the local cluster's transient address is not written as the command's --cluster
+    (command,) = read_meta(tmp_path / "dask" / "beyond")["commands"]
+    assert "tcp://" not in command and "--only HS21 TAME" in command
 
 
 @pytest.mark.slow

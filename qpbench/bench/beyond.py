@@ -39,8 +39,15 @@ from typing import Any
 
 import qpsolvers
 
+from qpbench import cluster as dask_cluster
 from qpbench.bench import validity
-from qpbench.bench.beyond_results import BEYOND_DIR, RESULTS_FILE, BeyondStore, read_meta
+from qpbench.bench.beyond_results import (
+    BEYOND_DIR,
+    RESULTS_FILE,
+    BeyondStore,
+    read_meta,
+    run_commands,
+)
 from qpbench.bench.runner import RunSummary, SolverChoice, resolve_solvers, split_list
 from qpbench.bench.worker import SolveTask, Worker
 from qpbench.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, QPBenchError, one_line
@@ -98,11 +105,8 @@ class BeyondConfig:
         Worker processes run side by side (with ``cluster="local"``: the local
         cluster's Dask workers).
     cluster
-        ``local`` or a Dask scheduler address: run on Dask (None: here).
-    cluster_spec
-        The cluster as the user asked for it (``local`` or an address), for
-        :meth:`command`; None: ``cluster``. A local cluster started for the
-        run has a transient address that would not start one again.
+        ``local`` or a Dask scheduler address: run on Dask (None: here). A local
+        cluster this process started is written ``--workers K`` by :meth:`command`.
     only
         Run only these problems (default: all of the subset).
     max_size
@@ -118,7 +122,6 @@ class BeyondConfig:
     time_limit: float = DEFAULT_TIME_LIMIT
     workers: int = 1
     cluster: str | None = None
-    cluster_spec: str | None = None
     only: tuple[str, ...] = ()
     max_size: int | None = None
     progress: bool = True
@@ -134,8 +137,8 @@ class BeyondConfig:
             parts.append("--solvers " + " ".join(self.solvers))
         if self.time_limit != DEFAULT_TIME_LIMIT:
             parts.append(f"--time-limit {self.time_limit:g}")
-        spec = self.cluster_spec or self.cluster
-        if spec is not None and spec != "local":
+        spec = dask_cluster.as_asked(self.cluster)
+        if spec is not None and spec != dask_cluster.LOCAL:
             parts.append(f"--cluster {spec}")
         if self.workers != 1:
             parts.append(f"--workers {self.workers}")
@@ -333,14 +336,13 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
             )
         record_run(config.out, "qpbench beyond")  # a refused run records nothing
         earlier = read_meta(folder)
-        commands = list(earlier.get("commands") or [earlier.get("command", "")])
         skipped = {name: reason for name, reason in earlier.get("skipped_solvers") or []}
         skipped.update(summary.skipped_solvers)
         for choice in solvers:  # it runs now
             skipped.pop(choice.name, None)
         store.write_meta(
             {
-                "commands": [c for c in commands if c] + [config.command()],
+                "commands": [*run_commands(earlier), config.command()],
                 "problems": str(config.problems),
                 "time_limit": config.time_limit,
                 "workers": config.workers,

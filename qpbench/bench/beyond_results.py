@@ -200,6 +200,18 @@ class BeyondStore:
         self.close()
 
 
+def run_commands(meta: dict[str, Any]) -> list[str]:
+    """The command lines of every run into a folder, oldest first, from its ``run.json``.
+
+    ``commands`` lists them; a folder written before runs were listed has a single
+    ``command`` instead. [] if neither is there.
+    """
+    commands = meta.get("commands")
+    if commands is None:
+        commands = [meta["command"]] if meta.get("command") else []
+    return [str(c) for c in commands if c]
+
+
 def read_meta(folder: Path | str) -> dict[str, Any]:
     """``run.json`` of a results folder, or {} if absent or unreadable."""
     try:

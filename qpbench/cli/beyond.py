@@ -52,7 +52,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Parse into a :class:`~qpbench.bench.beyond.BeyondConfig`, run, print the summary."""
-    from qpbench import cluster
     from qpbench.bench.beyond import BeyondConfig, run_beyond
     from qpbench.bench.runner import split_list
 
@@ -66,7 +65,6 @@ def run(args: argparse.Namespace) -> int:
                 time_limit=args.time_limit,
                 workers=args.workers or 1,
                 cluster=address,
-                cluster_spec=cluster.resolve(args.cluster, args.workers),
                 only=tuple(split_list(args.only)),
                 max_size=args.max_size,
                 progress=not args.no_progress,

@@ -16,7 +16,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from qpbench.bench.beyond_results import BEYOND_DIR, RESULTS_FILE, read_meta, read_results
+from qpbench.bench.beyond_results import (
+    BEYOND_DIR,
+    RESULTS_FILE,
+    read_meta,
+    read_results,
+    run_commands,
+)
 from qpbench.fileio import sha256_file
 from qpbench.report import figures
 from qpbench.report.inputs import LEVELS
@@ -115,6 +121,30 @@ def find_results(dirs: Sequence[Path]) -> Path | None:
     return None
 
 
+def _produced_by(commands: list[str], recorded: int) -> str:
+    """The section's "Produced by" clause, from the runs' commands and run records.
+
+    Rows of several runs were timed at different times, which the sentence says.
+    """
+    if len(commands) == 1 and recorded <= 1:
+        return f"Produced by `{commands[0]}`"
+    if len(commands) > 1:
+        runs = (
+            f"Produced by {len(commands)} runs into one folder ("
+            + "; ".join(f"`{c}`" for c in commands)
+            + ")"
+        )
+    else:  # a folder from before runs were listed, written to more than once
+        runs = (
+            f"Produced by several runs into one folder (the latest: `{commands[0]}`; "
+            "the header names the recorded ones)"
+        )
+    return (
+        runs + ", whose rows were timed at different times: a ratio between rows of two "
+        "runs also carries any change of the machine's speed between them"
+    )
+
+
 def section_beyond(
     dirs: Sequence[Path], out: Path, with_figures: bool = True
 ) -> tuple[str, list[tuple[str, str]]]:
@@ -139,32 +169,14 @@ def section_beyond(
             [],
         )
     meta = read_meta(path.parent)
-    # "commands": every run into the folder, oldest first ("command": the one
-    # run of a folder written before runs were listed)
-    commands = meta.get("commands") or [meta.get("command", COMMAND)]
-    command = commands[-1]
+    commands = run_commands(meta) or [COMMAND]
     recorded = [r for r in read_runs(path.parents[1]) if r.get("command") == "qpbench beyond"]
-    runs = len(commands)
     n_problems = df["problem"].nunique()
     limits = ", ".join(f"{v:g}" for v in sorted(df["time_limit"].dropna().unique()))
     levels = _levels(df)
     parts = [
         head,
-        (
-            f"Produced by `{command}`"
-            if runs == 1 and len(recorded) <= 1
-            else (
-                f"Produced by {runs} runs into one folder ("
-                + "; ".join(f"`{c}`" for c in commands)
-                + ")"
-                if runs > 1
-                else f"Produced by several runs into one folder (the latest: `{command}`; "
-                "the header names the recorded ones)"
-            )
-            + ", whose rows were timed at different times: a ratio between rows of two "
-            "runs also carries any change of the machine's speed between them"
-        )
-        + f": {n_problems} problems of the dense subset of "
+        _produced_by(commands, len(recorded)) + f": {n_problems} problems of the dense subset of "
         "Maros-Meszaros (`problems/maros_meszaros_dense/`, n and constraints ≤ 1000), "
         "one cold call per problem, solver and settings level, each in a worker process "
         f"with a wall-clock limit of {limits} s. Success: status `solved` and primal "
