@@ -159,3 +159,23 @@ def test_primal_weight_keeps_a_far_travelling_lp_like_qp_short() -> None:
 def test_non_positive_proximal_weight_is_a_param_error(key: str) -> None:
     with pytest.raises(qpsolvers.ParamError, match=key):
         rnn_solve_problem(degenerate_lp_qp(0), **{key: 0.0})
+
+
+def test_a_solve_split_by_the_time_limit_takes_the_steps_of_one_call() -> None:
+    """With a time limit the solve runs in chunks of steps; the iterates are the same.
+
+    QISRAEL takes some hundred Newton steps in several proximal subproblems,
+    so the chunks (the first is 5 steps) cut Newton loops in the middle. A cut
+    loop used to restart its line-search history and regularization hint,
+    which changed the path (414 steps in one call, 299 in chunks).
+    """
+    from qpbench.instances.dense_sets import DENSE_DIR, read_mat_problem
+
+    problem = read_mat_problem(DENSE_DIR / "QISRAEL.mat")
+    whole = rnn_solve_problem(problem, eps_abs=1e-6, max_iter=5000)
+    split = rnn_solve_problem(problem, eps_abs=1e-6, max_iter=5000, time_limit=60.0)
+    assert whole.extras["status"] == split.extras["status"] == "solved"
+    assert whole.extras["prox_iterations"] > 1
+    assert split.extras["iterations"] == whole.extras["iterations"]
+    np.testing.assert_array_equal(split.x, whole.x)
+    np.testing.assert_array_equal(split.z, whole.z)

@@ -1,8 +1,9 @@
-"""The RNN's duality gap test and triangular solves (kernel internals)."""
+"""The RNN's duality gap test, triangular solves and Cholesky factors (kernel internals)."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import qpsolvers
 
 from qpbench.solvers import rnn_solve_problem
@@ -40,3 +41,27 @@ def test_gap_below_tolerance_with_large_terms() -> None:
     assert sol.primal_residual() <= 1e-6
     assert sol.dual_residual() <= 1e-6
     assert abs(sol.extras["duality_gap"] - sol.duality_gap()) <= 1e-6
+
+
+@pytest.mark.parametrize("kind", ["definite", "singular", "empty"])
+def test_in_place_cholesky_matches_the_allocating_one(kind: str) -> None:
+    """``_chol_shifted(base, shift)`` gives ``_chol(base + diag(shift))``'s factor.
+
+    Same regularization schedule: a singular matrix (dependent rows, as a
+    Schur complement of dependent active constraints) needs the same
+    regularization from both, and the lower triangles agree.
+    """
+    from qpbench.solvers._rnn_kernel import _chol, _chol_shifted
+
+    rng = np.random.default_rng(3)
+    k = {"definite": 40, "singular": 40, "empty": 0}[kind]
+    V = rng.standard_normal((k, 25 if kind == "singular" else 60))
+    base = np.ascontiguousarray(V @ V.T)
+    shift = np.zeros(k) if kind == "singular" else rng.uniform(0.1, 1.0, k)
+    L_ref, reg_ref = _chol(base + np.diag(shift), 1e-13)
+    work = np.full((k, k), np.nan)
+    reg = _chol_shifted(base, shift, work, 1e-13, False)
+    assert reg == reg_ref
+    if kind == "singular":
+        assert reg > 0.0
+    np.testing.assert_array_equal(np.tril(work), L_ref)

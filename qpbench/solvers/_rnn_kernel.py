@@ -44,13 +44,20 @@ with ``C_S = D̃_μ,S / D_s,S``, solved by a Cholesky factor ``P + σI = LLᵀ``
 (once per call) and the Schur complement ``Σ = VVᵀ + diag(σ, C_S)`` of size
 ``me + |S|``, ``V = L⁻¹[Aᵀ G_Sᵀ]``. The rows ``L⁻¹aᵢ``, ``L⁻¹gᵢ`` are computed
 when a row first enters ``S`` and the entries of the Gram matrix ``VVᵀ`` are
-computed once per pair of rows within a call, so a Newton step costs a
-Cholesky factorization of ``Σ`` and a few matrix-vector products. ``P + σI``
+computed once per pair of rows while ``L`` is unchanged; while ``S`` is
+unchanged (most steps) its Gram block and the rows ``V_S`` are kept
+contiguous in a workspace, so a Newton step costs a Cholesky factorization of
+``Σ`` (LAPACK ``potrf`` in place) and a few matrix-vector products. ``P + σI``
 and ``Σ`` get a small regularization only if their Cholesky fails (singular
 S), which turns the step into an inexact Newton step; in a proximal
 subproblem the next steps' ``Σ`` start at that regularization (a plain
 factorization is retried every ``_REG_RETRY`` steps), which saves a failing
 factorization per step.
+
+Resumption is exact: a Newton loop cut by ``max_iter`` leaves its line-search
+and stall state in ``info`` (``INFO_RESUME`` ...) and the Gram entries in the
+cache, so a solve split into several calls (as the time limit of
+:mod:`.rnn` splits it) takes bit for bit the steps of one uninterrupted call.
 """
 
 from __future__ import annotations
@@ -59,6 +66,8 @@ import math
 
 import numpy as np
 from numba import njit
+from numba.extending import overload
+from numba.np.linalg import _LAPACK, ensure_lapack, get_blas_kind
 
 from .certificates import data_norms, dual_certificate, primal_certificate
 
@@ -92,12 +101,23 @@ INFO_SUB_START = 16  # INFO_ITERS when the current proximal subproblem started
 INFO_SUB_OUTER0 = 17  # ‖e(ȳ)‖₂ at its start (-1 until measured)
 INFO_SIGMA = 18  # proximal weight σ of the current subproblem (0 until phase 2 starts)
 INFO_SUB_GRAD0 = 19  # INFO_GRAD_STEPS when the current proximal subproblem started
-INFO_SIZE = 20
+# state of a Newton loop cut by max_iter, so that the next call resumes it
+# exactly (the iterates do not depend on how a solve is split into calls)
+INFO_RESUME = 20  # 1.0 if the slots below hold the state of a cut Newton loop
+INFO_PREV_E = 21  # ‖e_σ‖₂ of its last step (stall test)
+INFO_SLOW = 22  # its count of steps in a row without halving ‖e_σ‖₂
+INFO_REG_HINT = 23  # the regularization its next factorization starts at
+INFO_K_HIST = 24  # number of merits recorded for the non-monotone line search
+INFO_HIST = 25  # the last _NONMONOTONE merits (ring buffer), slots 25..34
+INFO_SIZE = 35
 
 _INV_SQRT2 = 1.0 / math.sqrt(2.0)
 _DROP = 1e-10  # rows with D_s ≤ _DROP·D̃_μ are eliminated (an inexact step)
 _ARMIJO = 1e-4
 _NONMONOTONE = 10  # merits of the last steps the line search compares against
+# rows of a triangular solve at least this long use BLAS' dot product (faster
+# for long rows, slower than a plain loop for short ones)
+_DOT_MIN = 128
 _REG_RETRY = 3  # Newton steps between plain factorization attempts of a singular Schur complement
 # proximal loop (FBstab's defaults: delta = 0.2, inner tolerance in [1e-12, 1e-2])
 _INNER_DECREASE = 0.2
@@ -241,6 +261,77 @@ def _chol(M: np.ndarray, reg0: float, skip_plain: bool = False) -> tuple[np.ndar
     return L, -1.0
 
 
+def _potrf(a: np.ndarray) -> int:
+    """LAPACK ``potrf`` in place on the lower triangle of a C-contiguous matrix.
+
+    Compiled code only (the implementation is the overload below). Returns
+    LAPACK's ``info``: 0 on success, ``k > 0`` if the leading minor of order
+    ``k`` is not positive definite. The strict upper triangle is not touched.
+    """
+    raise NotImplementedError
+
+
+@overload(_potrf)
+def _potrf_impl(a):
+    ensure_lapack()
+    xxpotrf = _LAPACK().numba_xxpotrf(a.dtype)
+    kind = ord(get_blas_kind(a.dtype, "cholesky"))
+    # 'U' of the Fortran-order view is the lower triangle of the C-order matrix
+    # (as numba's own np.linalg.cholesky calls it)
+    upper = ord("U")
+
+    def impl(a):
+        n = a.shape[0]
+        if n == 0:
+            return 0
+        return xxpotrf(kind, upper, n, a.ctypes, n)
+
+    return impl
+
+
+@njit(cache=True)
+def _chol_shifted(
+    base: np.ndarray, shift: np.ndarray, work: np.ndarray, reg0: float, skip_plain: bool
+) -> float:
+    """Lower Cholesky factor of ``M = base + diag(shift)`` into ``work``, in place.
+
+    The same regularization schedule as :func:`_chol` (``M + reg·diag(M)``,
+    ``reg`` from ``reg0`` up by 10 on failure, a diagonal last resort, the
+    plain attempt skipped with ``skip_plain``), without allocating: ``base``
+    and ``work`` are ``k×k`` C-contiguous and only their lower triangles are
+    read and written (the strict upper triangle of ``work`` is left as
+    garbage). Returns the relative regularization (0 if none, -1 for the
+    diagonal).
+    """
+    k = base.shape[0]
+    if not skip_plain:
+        work[:, :] = base
+        for i in range(k):
+            work[i, i] = base[i, i] + shift[i]
+        if _potrf(work) == 0:
+            return 0.0
+    top = 0.0
+    for i in range(k):
+        top = max(top, abs(base[i, i] + shift[i]))
+    top = max(top, 1e-300)
+    reg = reg0
+    for _attempt in range(14):
+        work[:, :] = base
+        ok = True
+        for i in range(k):
+            mii = base[i, i] + shift[i]
+            work[i, i] = mii + reg * max(abs(mii), 1e-12 * top)
+            if not np.isfinite(work[i, i]):
+                ok = False
+        if ok and _potrf(work) == 0:
+            return reg
+        reg *= 10.0
+    work[:, :] = 0.0
+    for i in range(k):
+        work[i, i] = math.sqrt(abs(base[i, i] + shift[i]) + top)
+    return -1.0
+
+
 @njit(cache=True)
 def _same1(a: np.ndarray, b: np.ndarray) -> bool:
     """Bitwise equality of two float64 vectors of the same length."""
@@ -301,8 +392,11 @@ def _fwd(L: np.ndarray, r: np.ndarray, out: np.ndarray) -> None:
     k = L.shape[0]
     for i in range(k):
         t = r[i]
-        for j in range(i):
-            t -= L[i, j] * out[j]
+        if i >= _DOT_MIN:
+            t -= np.dot(L[i, :i], out[:i])
+        else:
+            for j in range(i):
+                t -= L[i, j] * out[j]
         out[i] = t / L[i, i]
 
 
@@ -312,8 +406,11 @@ def _bwd(LT: np.ndarray, r: np.ndarray, out: np.ndarray) -> None:
     k = LT.shape[0]
     for i in range(k - 1, -1, -1):
         t = r[i]
-        for j in range(i + 1, k):
-            t -= LT[i, j] * out[j]
+        if k - i > _DOT_MIN:
+            t -= np.dot(LT[i, i + 1 :], out[i + 1 :])
+        else:
+            for j in range(i + 1, k):
+                t -= LT[i, j] * out[j]
         out[i] = t / LT[i, i]
 
 
@@ -395,14 +492,30 @@ def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
 
 @njit(cache=True)
 def _start_call(A: np.ndarray, G: np.ndarray, cache: tuple) -> None:
-    """Per-call part of the cache: drop stale ``L⁻¹`` rows, empty the Gram set."""
+    """Per-call part of the cache: drop stale ``L⁻¹`` rows and their Gram entries.
+
+    A row's ``L⁻¹`` row is stale if the row differs from the copy it was
+    computed from, or if the factor ``L`` changed (:func:`_factor_p` then
+    drops them all). The Gram entries between rows whose ``L⁻¹`` rows are
+    still valid stay valid, so a resumed solve (same ``L``, same rows) keeps
+    them, and computes every entry exactly as one uninterrupted call would.
+    """
     rows = cache[C_ROWS]
     have = cache[C_HAVE_V]
+    in_gram = cache[C_IN_GRAM]
+    members = cache[C_MEMBERS]
     for i in range(A.shape[0] + G.shape[0]):
         if have[i] and not _same1(_row(A, G, i), rows[i]):
             have[i] = False
-    cache[C_IN_GRAM][:] = False
-    cache[C_STATE][3] = 0.0
+        if not have[i]:
+            in_gram[i] = False
+    kept = 0
+    for t in range(int(cache[C_STATE][3])):
+        i = members[t]
+        if in_gram[i]:
+            members[kept] = i
+            kept += 1
+    cache[C_STATE][3] = kept
 
 
 @njit(cache=True)
@@ -601,6 +714,28 @@ def _residuals(
 
 
 @njit(cache=True)
+def new_workspace(n: int, me: int, mi: int) -> tuple:
+    """Buffers of :func:`_newton_direction` for one run of Newton steps.
+
+    ``(rows, state, gram_s, v_s, factor, shift)``: the row indices ``S`` of
+    the last Schur complement and ``state = [|S|, valid]``, its Gram block
+    ``[VVᵀ]_SS`` and rows ``V_S`` (reused while ``S`` and the factor of
+    ``P + σI`` are unchanged, which is most steps), the buffer of its
+    Cholesky factor and its diagonal shift ``diag(σ, C_S)``. Flat arrays of
+    the largest sizes; only the part in use is ever written (and so mapped).
+    """
+    m = me + mi
+    return (
+        np.empty(m, dtype=np.int64),
+        np.zeros(2, dtype=np.int64),
+        np.empty(m * m),
+        np.empty(m * n),
+        np.empty(m * m),
+        np.empty(m),
+    )
+
+
+@njit(cache=True)
 def _newton_direction(
     qp: tuple,
     sigma: float,
@@ -611,12 +746,15 @@ def _newton_direction(
     cache: tuple,
     step: tuple,
     reg_hint: float,
+    ws: tuple,
 ) -> float:
     """Newton direction ``S_σ d = -r`` into ``step = (dx, dλ, dμ, Gdx)``.
 
     Returns the regularization added to the Schur complement (0 if none).
     ``reg_hint > 0`` (the regularization the previous step needed) starts the
     factorization at that regularization instead of trying none first.
+    ``ws`` is a workspace of :func:`new_workspace`, valid for steps with one
+    factor of ``P + σI`` (one call of the kernel's Newton loop).
     """
     _P, _q, A, _b, G, _h = qp
     r1, r2, r3, _s, _Px = res
@@ -645,43 +783,47 @@ def _newton_direction(
     LT = cache[C_LT]
     V = cache[C_V]
     gram = cache[C_GRAM]
+    rows, state, gram_buf, v_buf, factor_buf, shift = ws
+    gram_s = gram_buf[: nb * nb].reshape((nb, nb))
+    v_s = v_buf[: nb * n].reshape((nb, n))
+    same = state[1] == 1 and state[0] == nb
+    if same:
+        for a in range(nb):
+            if rows[a] != idx[a]:
+                same = False
+                break
+    if not same:
+        # Σ = [VVᵀ]_SS + diag(σ, C_S): gather the Gram block and the rows V_S
+        for a in range(nb):
+            ia = idx[a]
+            g = gram[ia]
+            Sa = gram_s[a]
+            for c in range(nb):
+                Sa[c] = g[idx[c]]
+            v_s[a] = V[ia]
+            rows[a] = ia
+        state[0] = nb
+        state[1] = 1
     u1 = np.empty(n)
     _fwd(L, f1, u1)
-    # Σ = [VVᵀ]_SS + diag(σ, C_S) and the right-hand side V_S u1 (rows of V
-    # read in place, no copy of V_S)
-    Sig = np.empty((nb, nb))
-    rhs = np.empty(nb)
-    for a in range(nb):
-        ia = idx[a]
-        g = gram[ia]
-        Sa = Sig[a]
-        for c in range(nb):
-            Sa[c] = g[idx[c]]
-        va = V[ia]
-        t = 0.0
-        for j in range(n):
-            t += va[j] * u1[j]
-        rhs[a] = t
+    rhs = v_s @ u1 if nb > 0 else np.zeros(0)
     for i in range(me):
-        Sig[i, i] += sigma
+        shift[i] = sigma
         rhs[i] += r2[i]
     for k in range(ns):
         i = idx[me + k] - me
-        Sig[me + k, me + k] += dm[i] / ds[i]
+        shift[me + k] = dm[i] / ds[i]
         rhs[me + k] -= r3[i] / ds[i]
+    Ls = factor_buf[: nb * nb].reshape((nb, nb))
     if reg_hint > 0.0:
-        Ls, reg_s = _chol(Sig, reg_hint, True)
+        reg_s = _chol_shifted(gram_s, shift, Ls, reg_hint, True)
     else:
-        Ls, reg_s = _chol(Sig, 1e-13)
+        reg_s = _chol_shifted(gram_s, shift, Ls, 1e-13, False)
     nu = np.empty(nb)
     _fwd(Ls, rhs, nu)
     _bwd_lower(Ls, nu)
-    for a in range(nb):
-        c = nu[a]
-        if c != 0.0:
-            va = V[idx[a]]
-            for j in range(n):
-                u1[j] -= c * va[j]
+    if nb > 0:
+        u1 -= v_s.T @ nu
     _bwd(LT, u1, dx)
     for i in range(me):
         dlam[i] = nu[i]
@@ -901,6 +1043,15 @@ def _newton_loop(
     # a Schur complement that needed a regularization is usually followed by
     # similar ones in the same subproblem: start their factorization there
     reg_hint = 0.0
+    if info[INFO_RESUME] == 1.0:
+        prev_ei = info[INFO_PREV_E]
+        slow = int(info[INFO_SLOW])
+        reg_hint = info[INFO_REG_HINT]
+        k_hist = int(info[INFO_K_HIST])
+        for t in range(_NONMONOTONE):
+            hist[t] = info[INFO_HIST + t]
+    info[INFO_RESUME] = 0.0
+    ws = new_workspace(n, me, mi)
     while True:
         merit, e_inf, prim, dual, gap, outer, gap_margin = _residuals(
             qp, y, ybar, sigma, sigma_x, target, live, eta, res, unscale
@@ -933,11 +1084,18 @@ def _newton_loop(
                 break
         if info[INFO_ITERS] >= max_iter:
             status = ST_MAX_ITER
+            info[INFO_RESUME] = 1.0
+            info[INFO_PREV_E] = prev_ei
+            info[INFO_SLOW] = slow
+            info[INFO_REG_HINT] = reg_hint
+            info[INFO_K_HIST] = k_hist
+            for t in range(_NONMONOTONE):
+                info[INFO_HIST + t] = hist[t]
             break
         info[INFO_ITERS] += 1
 
         _jac_diag(res[3], mu, eta, sigma, ds, dm)
-        reg_s = _newton_direction(qp, sigma, res, ds, dm, live, cache, step, reg_hint)
+        reg_s = _newton_direction(qp, sigma, res, ds, dm, live, cache, step, reg_hint, ws)
         if not strict:
             # every _REG_RETRY-th step tries without regularization again
             reg_hint = max(reg_s, 0.0) if info[INFO_ITERS] % _REG_RETRY != 0 else 0.0
@@ -1011,6 +1169,7 @@ def rnn_newton(
     live = np.ones(h.shape[0], dtype=np.bool_)
     info[INFO_REG_P] = _factor_p(P, 0.0, cache)
     _start_call(A, G, cache)
+    info[INFO_RESUME] = 0.0  # a new target: nothing to resume
     tols = (tol_e, 0.0, 0.0, 0.0, False, 0.0, False)
     n, me, mi = y[0].shape[0], y[1].shape[0], y[2].shape[0]
     unscale = (np.ones(n), np.ones(me), np.ones(mi), 1.0)
@@ -1115,6 +1274,7 @@ def rnn_prox(
             if status == ST_CONVERGED or (status == ST_MAX_ITER and budget == max_iter):
                 return
         info[INFO_PHASE] = 1.0
+        info[INFO_RESUME] = 0.0  # phase 1's loop is not resumed by phase 2
         info[INFO_SUB_START] = info[INFO_ITERS]
         info[INFO_SUB_OUTER0] = -1.0
         info[INFO_SUB_GRAD0] = info[INFO_GRAD_STEPS]
