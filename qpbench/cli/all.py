@@ -17,7 +17,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--full",
         action="store_true",
         help="the whole dense Maros-Meszaros benchmark (qpbench beyond: every problem "
-        "and level, 34 min with --workers 2), not only its small problems at high",
+        "and level, the longest stage: about 20 min with --workers 2), not only its small "
+        "problems at high",
     )
     add_results_options(p, bars="bars")
     p.add_argument("--report", type=Path, default=Path("reports"), help="report directory")

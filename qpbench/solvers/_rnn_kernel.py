@@ -44,7 +44,7 @@ with ``C_S = D̃_μ,S / D_s,S``, solved by a Cholesky factor ``P + σI = LLᵀ``
 (once per call) and the Schur complement ``Σ = VVᵀ + diag(σ, C_S)`` of size
 ``me + |S|``, ``V = L⁻¹[Aᵀ G_Sᵀ]``. The rows ``L⁻¹aᵢ``, ``L⁻¹gᵢ`` are computed
 when a row first enters ``S`` and the entries of the Gram matrix ``VVᵀ`` are
-computed once per pair of rows while ``L`` is unchanged; while ``S`` is
+computed once per pair of rows in a solve (while ``L`` is unchanged); while ``S`` is
 unchanged (most steps) its Gram block and the rows ``V_S`` are kept
 contiguous in a workspace, so a Newton step costs a Cholesky factorization of
 ``Σ`` (LAPACK ``potrf`` in place) and a few matrix-vector products. ``P + σI``
@@ -491,14 +491,16 @@ def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
 
 
 @njit(cache=True)
-def _start_call(A: np.ndarray, G: np.ndarray, cache: tuple) -> None:
-    """Per-call part of the cache: drop stale ``L⁻¹`` rows and their Gram entries.
+def _start_call(A: np.ndarray, G: np.ndarray, cache: tuple, resumed: bool) -> None:
+    """Per-call part of the cache: drop stale ``L⁻¹`` rows and Gram entries.
 
     A row's ``L⁻¹`` row is stale if the row differs from the copy it was
     computed from, or if the factor ``L`` changed (:func:`_factor_p` then
-    drops them all). The Gram entries between rows whose ``L⁻¹`` rows are
-    still valid stay valid, so a resumed solve (same ``L``, same rows) keeps
-    them, and computes every entry exactly as one uninterrupted call would.
+    drops them all). A new solve (``resumed`` False) empties the Gram set, so
+    that its entries are computed as in a solve without a cache. A resumed
+    solve keeps the entries between rows whose ``L⁻¹`` rows are still valid:
+    with the same ``L`` and rows it computes every entry exactly as one
+    uninterrupted call would.
     """
     rows = cache[C_ROWS]
     have = cache[C_HAVE_V]
@@ -507,7 +509,7 @@ def _start_call(A: np.ndarray, G: np.ndarray, cache: tuple) -> None:
     for i in range(A.shape[0] + G.shape[0]):
         if have[i] and not _same1(_row(A, G, i), rows[i]):
             have[i] = False
-        if not have[i]:
+        if not (resumed and have[i]):
             in_gram[i] = False
     kept = 0
     for t in range(int(cache[C_STATE][3])):
@@ -1168,7 +1170,7 @@ def rnn_newton(
     P, _q, A, _b, G, h = qp
     live = np.ones(h.shape[0], dtype=np.bool_)
     info[INFO_REG_P] = _factor_p(P, 0.0, cache)
-    _start_call(A, G, cache)
+    _start_call(A, G, cache, False)
     info[INFO_RESUME] = 0.0  # a new target: nothing to resume
     tols = (tol_e, 0.0, 0.0, 0.0, False, 0.0, False)
     n, me, mi = y[0].shape[0], y[1].shape[0], y[2].shape[0]
@@ -1261,11 +1263,12 @@ def rnn_prox(
             mu[i] = 0.0
             mb[i] = 0.0
     zeros = (np.zeros(n), np.zeros(me), np.zeros(mi))
+    resumed = info[INFO_ITERS] > 0.0  # a later call of one solve (info carried over)
     if info[INFO_PHASE] == 0.0:
         reg_p = _factor_p(P, 0.0, cache)
         info[INFO_REG_P] = reg_p
         if reg_p == 0.0:
-            _start_call(A, G, cache)
+            _start_call(A, G, cache, resumed)
             tols = (0.0, eps_p, eps_d, eps_g, True, 0.0, True)
             budget = min(max_iter, PHASE1_ITERS)
             status = _newton_loop(
@@ -1291,7 +1294,7 @@ def rnn_prox(
     # the primal weight follows the dual one at the requested ratio
     ratio = sigma_primal / sigma
     info[INFO_REG_P] = _factor_p(P, sig * ratio, cache)
-    _start_call(A, G, cache)
+    _start_call(A, G, cache, resumed)
     norms = data_norms(P, q, A, b, G, h)
     inner_tol = info[INFO_INNER_TOL]
     if inner_tol == 0.0:
@@ -1336,7 +1339,7 @@ def rnn_prox(
             sig = new_sig
             info[INFO_SIGMA] = sig
             info[INFO_REG_P] = _factor_p(P, sig * ratio, cache)
-            _start_call(A, G, cache)
+            _start_call(A, G, cache, resumed)
         info[INFO_SUB_START] = info[INFO_ITERS]
         info[INFO_SUB_OUTER0] = -1.0
         info[INFO_SUB_GRAD0] = info[INFO_GRAD_STEPS]
