@@ -54,10 +54,12 @@ subproblem the next steps' ``Σ`` start at that regularization (a plain
 factorization is retried every ``_REG_RETRY`` steps), which saves a failing
 factorization per step.
 
-Resumption is exact: a Newton loop cut by ``max_iter`` leaves its line-search
-and stall state in ``info`` (``INFO_RESUME`` ...) and the Gram entries in the
-cache, so a solve split into several calls (as the time limit of
-:mod:`.rnn` splits it) takes bit for bit the steps of one uninterrupted call.
+Resumption carries the whole state: a Newton loop cut by ``max_iter`` leaves
+its line-search history, stall count and regularization hint in ``info``
+(``INFO_RESUME`` ...) and the solve's Gram entries stay in the cache, so a
+solve split into several calls (as the time limit of :mod:`.rnn` splits it)
+takes the steps of one uninterrupted call, up to the round-off of BLAS calls
+on buffers at other addresses (which an ill-conditioned step can amplify).
 """
 
 from __future__ import annotations
@@ -102,7 +104,7 @@ INFO_SUB_OUTER0 = 17  # ‖e(ȳ)‖₂ at its start (-1 until measured)
 INFO_SIGMA = 18  # proximal weight σ of the current subproblem (0 until phase 2 starts)
 INFO_SUB_GRAD0 = 19  # INFO_GRAD_STEPS when the current proximal subproblem started
 # state of a Newton loop cut by max_iter, so that the next call resumes it
-# exactly (the iterates do not depend on how a solve is split into calls)
+# where it stopped (the iterates do not depend on how a solve is split into calls)
 INFO_RESUME = 20  # 1.0 if the slots below hold the state of a cut Newton loop
 INFO_PREV_E = 21  # ‖e_σ‖₂ of its last step (stall test)
 INFO_SLOW = 22  # its count of steps in a row without halving ‖e_σ‖₂
@@ -499,8 +501,8 @@ def _start_call(A: np.ndarray, G: np.ndarray, cache: tuple, resumed: bool) -> No
     drops them all). A new solve (``resumed`` False) empties the Gram set, so
     that its entries are computed as in a solve without a cache. A resumed
     solve keeps the entries between rows whose ``L⁻¹`` rows are still valid:
-    with the same ``L`` and rows it computes every entry exactly as one
-    uninterrupted call would.
+    with the same ``L`` and rows it uses the entries one uninterrupted call
+    would.
     """
     rows = cache[C_ROWS]
     have = cache[C_HAVE_V]
@@ -1072,6 +1074,10 @@ def _newton_loop(
         elif e_inf <= tol_e:
             status = ST_CONVERGED
             break
+        # the stall state before this evaluation: what a resumed loop starts from
+        # (it evaluates this state again)
+        slow_in = slow
+        prev_in = prev_ei
         if sigma > 0.0:
             ei = math.sqrt(2.0 * merit)
             slow = slow + 1 if ei > 0.5 * prev_ei else 0
@@ -1087,8 +1093,8 @@ def _newton_loop(
         if info[INFO_ITERS] >= max_iter:
             status = ST_MAX_ITER
             info[INFO_RESUME] = 1.0
-            info[INFO_PREV_E] = prev_ei
-            info[INFO_SLOW] = slow
+            info[INFO_PREV_E] = prev_in
+            info[INFO_SLOW] = slow_in
             info[INFO_REG_HINT] = reg_hint
             info[INFO_K_HIST] = k_hist
             for t in range(_NONMONOTONE):

@@ -362,9 +362,9 @@ def _run_converged(
         deadline = start + st.time_limit
         chunk = 5
         while True:
-            # resumed exactly (the kernel carries its whole state over), so the
-            # iterates do not depend on the chunks, which are sized to about a
-            # quarter of the time left
+            # resumed where it stopped (the kernel carries its whole state
+            # over), so the iterates do not depend on the chunks (up to BLAS
+            # round-off), which are sized to about a quarter of the time left
             budget = min(int(info[INFO_ITERS]) + chunk, st.max_iter)
             rnn_prox(
                 data, y, ybar, st.sigma, st.sigma_primal, st.eta, eps, budget, info,
