@@ -44,12 +44,13 @@ def test_gap_below_tolerance_with_large_terms() -> None:
 
 
 @pytest.mark.parametrize("kind", ["definite", "singular", "empty"])
-def test_in_place_cholesky_matches_the_allocating_one(kind: str) -> None:
-    """``_chol_shifted(base, shift)`` gives ``_chol(base + diag(shift))``'s factor.
+def test_in_place_cholesky_factors_the_shifted_matrix(kind: str) -> None:
+    """``_chol_shifted(base, shift)`` factors ``base + diag(shift)`` (regularized if singular).
 
-    Same regularization schedule: a singular matrix (dependent rows, as a
-    Schur complement of dependent active constraints) needs the same
-    regularization from both, and the lower triangles agree.
+    A definite matrix gets numpy's factor and no regularization; a singular
+    one (dependent rows, as a Schur complement of dependent active
+    constraints) gets the factor of ``M + reg·diag(M)`` with ``reg > 0``;
+    ``_chol`` returns the same factor with a zero upper triangle.
     """
     from qpbench.solvers._rnn_kernel import _chol, _chol_shifted
 
@@ -58,10 +59,20 @@ def test_in_place_cholesky_matches_the_allocating_one(kind: str) -> None:
     V = rng.standard_normal((k, 25 if kind == "singular" else 60))
     base = np.ascontiguousarray(V @ V.T)
     shift = np.zeros(k) if kind == "singular" else rng.uniform(0.1, 1.0, k)
-    L_ref, reg_ref = _chol(base + np.diag(shift), 1e-13)
+    M = base + np.diag(shift)
     work = np.full((k, k), np.nan)
     reg = _chol_shifted(base, shift, work, 1e-13, False)
-    assert reg == reg_ref
+    L = np.tril(work)
     if kind == "singular":
         assert reg > 0.0
-    np.testing.assert_array_equal(np.tril(work), L_ref)
+        d = np.diag(M)
+        M = M + np.diag(reg * np.maximum(np.abs(d), 1e-12 * np.abs(d).max()))
+    else:
+        assert reg == 0.0
+    if k:
+        np.testing.assert_allclose(L @ L.T, M, rtol=0, atol=1e-10 * np.abs(M).max())
+    if kind == "definite":
+        np.testing.assert_allclose(L, np.linalg.cholesky(M), rtol=1e-12, atol=1e-12)
+    L2, reg2 = _chol(M if kind != "singular" else base, 1e-13)
+    assert reg2 == reg
+    np.testing.assert_array_equal(L2, L)

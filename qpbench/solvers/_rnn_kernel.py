@@ -220,47 +220,18 @@ def _jac_diag(
 
 @njit(cache=True)
 def _chol(M: np.ndarray, reg0: float, skip_plain: bool = False) -> tuple[np.ndarray, float]:
-    """Cholesky factor of ``M + reg·diag(M)``, increasing ``reg`` from 0 on failure.
+    """Cholesky factor of ``M + reg·diag(M)`` as a new lower-triangular array.
 
-    With ``skip_plain`` the attempt with ``reg = 0`` is skipped (the first one
-    uses ``reg0``): a caller whose previous, similar matrix needed ``reg0``
-    saves a failing factorization.
-
-    The regularization is relative to each diagonal entry (a row with a huge
-    diagonal, e.g. a nearly inactive constraint, does not inflate the others'),
-    with ``max(M_ii, 1e-300·max_j M_jj)`` for tiny or negative entries. The
-    returned ``reg`` is the relative factor (0 if none, -1 for the diagonal
-    last resort).
+    The schedule of :func:`_chol_shifted` (with no shift), and the
+    relative regularization ``reg`` it returns.
     """
     k = M.shape[0]
-    if not skip_plain:
-        try:
-            return np.linalg.cholesky(M), 0.0
-        except Exception:  # numba: LinAlgError is not typed
-            pass
-    top = 0.0
+    L = np.empty((k, k))
+    reg = _chol_shifted(M, np.zeros(k), L, reg0, skip_plain)
     for i in range(k):
-        top = max(top, abs(M[i, i]))
-    top = max(top, 1e-300)
-    reg = reg0
-    for _attempt in range(14):
-        Mr = M.copy()
-        ok = True
-        for i in range(k):
-            Mr[i, i] += reg * max(abs(M[i, i]), 1e-12 * top)
-            if not np.isfinite(Mr[i, i]):
-                ok = False
-        if ok:
-            try:
-                return np.linalg.cholesky(Mr), reg
-            except Exception:
-                pass
-        reg *= 10.0
-    # last resort: diagonal
-    L = np.zeros((k, k))
-    for i in range(k):
-        L[i, i] = math.sqrt(abs(M[i, i]) + top)
-    return L, -1.0
+        for j in range(i + 1, k):
+            L[i, j] = 0.0
+    return L, reg
 
 
 def _potrf(a: np.ndarray) -> int:
@@ -295,15 +266,20 @@ def _potrf_impl(a):
 def _chol_shifted(
     base: np.ndarray, shift: np.ndarray, work: np.ndarray, reg0: float, skip_plain: bool
 ) -> float:
-    """Lower Cholesky factor of ``M = base + diag(shift)`` into ``work``, in place.
+    """Lower Cholesky factor of ``M + reg·diag(M)``, ``M = base + diag(shift)``, into ``work``.
 
-    The same regularization schedule as :func:`_chol` (``M + reg·diag(M)``,
-    ``reg`` from ``reg0`` up by 10 on failure, a diagonal last resort, the
-    plain attempt skipped with ``skip_plain``), without allocating: ``base``
-    and ``work`` are ``k×k`` C-contiguous and only their lower triangles are
-    read and written (the strict upper triangle of ``work`` is left as
-    garbage). Returns the relative regularization (0 if none, -1 for the
-    diagonal).
+    ``reg`` is 0 first, then ``reg0``, increased by 10 on each failure (14
+    tries), and a diagonal factor is the last resort. With ``skip_plain`` the
+    attempt with ``reg = 0`` is skipped: a caller whose previous, similar
+    matrix needed ``reg0`` saves a failing factorization. The regularization
+    is relative to each diagonal entry (a row with a huge diagonal, e.g. a
+    nearly inactive constraint, does not inflate the others'), with
+    ``max(|M_ii|, 1e-12·max_j |M_jj|)`` for tiny or negative entries.
+
+    Nothing is allocated: ``base`` and ``work`` are ``k×k`` C-contiguous,
+    the factorization is LAPACK ``potrf`` in place on ``work``, and only lower
+    triangles are read and written (the strict upper triangle of ``work`` is
+    left as garbage). Returns ``reg`` (0 if none, -1 for the diagonal).
     """
     k = base.shape[0]
     if not skip_plain:
