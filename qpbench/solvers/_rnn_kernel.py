@@ -332,6 +332,8 @@ def _same2(a: np.ndarray, b: np.ndarray) -> bool:
 
 # indices into the factor cache tuple of new_cache
 C_STATE, C_P, C_L, C_LT, C_ROWS, C_V, C_HAVE_V, C_GRAM, C_IN_GRAM, C_MEMBERS = range(10)
+# the workspace of _newton_direction (see new_cache)
+C_WS_ROWS, C_WS_STATE, C_WS_GRAM, C_WS_V, C_WS_FACTOR, C_WS_SHIFT = range(10, 16)
 
 
 def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
@@ -341,7 +343,14 @@ def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
     copy of ``P``, ``L``, ``Lᵀ`` (``LLᵀ = P + σI``), copy of the rows
     ``[A; G]``, their rows ``L⁻¹[aᵢ; gᵢ]``, valid flags of those, the Gram
     matrix of those rows, the flags of the rows whose Gram entries are
-    computed in the current call and the list of those rows.
+    computed in the current solve and the list of those rows.
+
+    Then (``C_WS_*``) the workspace of the Newton direction: the row
+    indices ``S`` of the last Schur complement and ``[|S|, valid]``, its Gram
+    block ``[VVᵀ]_SS`` and rows ``V_S`` (reused while ``S`` is unchanged,
+    which is most steps; invalid at the start of every Newton loop), the
+    buffer of its Cholesky factor and its diagonal shift ``diag(σ, C_S)``.
+    Flat arrays of the largest sizes; only the part in use is ever written.
     """
     m = me + mi
     return (
@@ -355,6 +364,12 @@ def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
         np.zeros((m, m)),
         np.zeros(m, dtype=np.bool_),
         np.zeros(m, dtype=np.int64),
+        np.zeros(m, dtype=np.int64),
+        np.zeros(2, dtype=np.int64),
+        np.empty(m * m),
+        np.empty(m * n),
+        np.empty(m * m),
+        np.empty(m),
     )
 
 
@@ -694,28 +709,6 @@ def _residuals(
 
 
 @njit(cache=True)
-def new_workspace(n: int, me: int, mi: int) -> tuple:
-    """Buffers of :func:`_newton_direction` for one run of Newton steps.
-
-    ``(rows, state, gram_s, v_s, factor, shift)``: the row indices ``S`` of
-    the last Schur complement and ``state = [|S|, valid]``, its Gram block
-    ``[VVᵀ]_SS`` and rows ``V_S`` (reused while ``S`` and the factor of
-    ``P + σI`` are unchanged, which is most steps), the buffer of its
-    Cholesky factor and its diagonal shift ``diag(σ, C_S)``. Flat arrays of
-    the largest sizes; only the part in use is ever written (and so mapped).
-    """
-    m = me + mi
-    return (
-        np.empty(m, dtype=np.int64),
-        np.zeros(2, dtype=np.int64),
-        np.empty(m * m),
-        np.empty(m * n),
-        np.empty(m * m),
-        np.empty(m),
-    )
-
-
-@njit(cache=True)
 def _newton_direction(
     qp: tuple,
     sigma: float,
@@ -733,8 +726,8 @@ def _newton_direction(
     Returns the regularization added to the Schur complement (0 if none).
     ``reg_hint > 0`` (the regularization the previous step needed) starts the
     factorization at that regularization instead of trying none first.
-    ``ws`` is a workspace of :func:`new_workspace`, valid for steps with one
-    factor of ``P + σI`` (one call of the kernel's Newton loop).
+    ``ws`` is the workspace part of the cache (:func:`new_cache`), made
+    invalid by the Newton loop when it starts.
     """
     _P, _q, A, _b, G, _h = qp
     r1, r2, r3, _s, _Px = res
@@ -1031,7 +1024,15 @@ def _newton_loop(
         for t in range(_NONMONOTONE):
             hist[t] = info[INFO_HIST + t]
     info[INFO_RESUME] = 0.0
-    ws = new_workspace(n, me, mi)
+    ws = (
+        cache[C_WS_ROWS],
+        cache[C_WS_STATE],
+        cache[C_WS_GRAM],
+        cache[C_WS_V],
+        cache[C_WS_FACTOR],
+        cache[C_WS_SHIFT],
+    )
+    ws[1][1] = 0  # the kept Gram block may be stale: L or the Gram entries may have changed
     while True:
         merit, e_inf, prim, dual, gap, outer, gap_margin = _residuals(
             qp, y, ybar, sigma, sigma_x, target, live, eta, res, unscale
