@@ -142,7 +142,11 @@ def _start_local(workers: int | None) -> Any:
     import dask
     from dask.distributed import LocalCluster
 
-    n = workers or os.cpu_count() or 1
+    cores = os.cpu_count() or 1
+    n = workers or cores
+    if n > cores:  # more timed solver processes than cores would time the load, not the solvers
+        logger.warning("--workers %d: this host has %d cores; starting %d workers", n, cores, cores)
+        n = cores
     env = _worker_env()
     with (
         dask.config.set(

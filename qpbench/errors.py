@@ -17,6 +17,19 @@ EXIT_INTERRUPTED = 130
 class QPBenchError(Exception):
     """Base class of the errors that mean "bad input", not "bug"."""
 
+    #: The exit status the CLI gives this error.
+    exit_status = EXIT_BAD_INPUT
+
+
+class RunError(QPBenchError):
+    """The run itself failed, not a solver: a worker that cannot start, a lost cluster.
+
+    None of the rows it was computing are stored, so a rerun computes them; the CLI
+    prints one line and exits with status 1.
+    """
+
+    exit_status = EXIT_FAILED
+
 
 class ScenarioError(QPBenchError):
     """A scenario file is unreadable or has an invalid field.

@@ -125,18 +125,20 @@ def test_warm_rows_pass_the_duals(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     assert set(opts) == {"init_y"}  # a z of the wrong size is left out
 
     tasks = []
-    solve = runner.Worker.solve
+    run_task = runner.Worker.run_chain_task
 
-    def spy(self, task):
+    def spy(self, task, on_steps):
         tasks.append(task)
-        return solve(self, task)
+        return run_task(self, task, on_steps)
 
-    monkeypatch.setattr(runner.Worker, "solve", spy)
+    monkeypatch.setattr(runner.Worker, "run_chain_task", spy)
     dump = make_dump(tmp_path / "dump", steps=2)
     df = _run(dump, tmp_path / "res", ("proxqp",), starts=("cold", "warm"))
     cold = df[(df.start == "cold") & (df.step == 0)].iloc[0]
-    warm = [t for t in tasks if t.initvals is not None]
-    assert len(warm) == 1
-    np.testing.assert_array_equal(warm[0].initvals, cold.x)
-    np.testing.assert_array_equal(warm[0].options["y"], cold.y)
-    np.testing.assert_array_equal(warm[0].options["z"], cold.z)
+    warm = [t for t in tasks if t.start == "warm"]
+    assert len(warm) == 1 and warm[0].inits is not None
+    assert warm[0].inits[0] is None  # step 0 has no previous step
+    x0, duals = warm[0].inits[1]
+    np.testing.assert_array_equal(x0, cold.x)
+    np.testing.assert_array_equal(duals["y"], cold.y)
+    np.testing.assert_array_equal(duals["z"], cold.z)

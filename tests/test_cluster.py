@@ -26,7 +26,7 @@ pytest.importorskip("dask.distributed")
 from qpbench import cluster as dask_cluster
 from qpbench.bench.results import KEY, load_results
 from qpbench.bench.runner import SolveConfig, run_solve
-from qpbench.errors import QPBenchError
+from qpbench.errors import QPBenchError, RunError
 
 pytestmark = pytest.mark.filterwarnings("ignore")
 
@@ -271,26 +271,25 @@ def test_dask_worker_killed_mid_task_loses_and_duplicates_nothing(
 
 
 @pytest.mark.slow
-def test_task_whose_workers_keep_dying_is_recorded_crashed(
+def test_task_whose_workers_keep_dying_stops_the_run_and_stores_nothing_of_it(
     tmp_path: Path, solver_file: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """An infrastructure failure is an error of the run (exit 1), not a solver's row."""
     monkeypatch.setattr(dask_cluster, "ALLOWED_FAILURES", 0)  # the first death is final
     out = tmp_path / "out"
-    summary = run_solve(
-        _config(
-            out,
-            solvers=(f"killer={solver_file}:kill_dask_worker_always",),
-            starts=("cold",),
-            max_steps=FIRST_STEP + 2,
-            cluster="local",
-            workers=2,
+    with pytest.raises(RunError, match="lost on the cluster"):
+        run_solve(
+            _config(
+                out,
+                solvers=(f"killer={solver_file}:kill_dask_worker_always",),
+                starts=("cold",),
+                max_steps=FIRST_STEP + 2,
+                cluster="local",
+                workers=2,
+            )
         )
-    )
-    assert summary.exit_status == 0
-    rows = load_results(out)
-    assert sorted(rows.instance) == ["fig8/step_00195.npz", "fig8/step_00196.npz"]
-    assert set(rows.status) == {"crashed"}
-    assert rows.error.str.contains("lost on the cluster").all()
+    assert RunError.exit_status == 1
+    assert load_results(out).empty  # a rerun computes them
 
 
 def _free_port() -> int:
@@ -483,22 +482,6 @@ def test_client_killed_then_rerun_without_the_cluster_resumes(tmp_path: Path) ->
     assert (df.set_index(list(KEY))["finished_at"].loc[stamps.index] == stamps).all()
     keys = _journal_keys(out)
     assert len(keys) == len(set(keys))
-
-
-@pytest.mark.slow
-def test_warm_rows_as_chains_give_the_serial_rows(
-    tmp_path: Path,
-    local_cluster: dask_cluster.Cluster,
-    serial_rows: pd.DataFrame,
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    """The chain task (one per scenario, solver and level, in step order) on warm rows."""
-    from qpbench.bench import distributed
-
-    monkeypatch.setattr(distributed, "CHAIN_STARTS", frozenset({"warm"}))
-    summary = run_solve(_config(tmp_path, cluster=local_cluster.address))
-    assert summary.exit_status == 0
-    pd.testing.assert_frame_equal(_rows(tmp_path), serial_rows)
 
 
 @pytest.mark.slow

@@ -27,6 +27,7 @@ the workers, at the client's path (a shared folder or the same checkout).
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
@@ -40,7 +41,7 @@ from typing import Any
 import qpsolvers
 
 from qpbench import cluster as dask_cluster
-from qpbench.bench import validity
+from qpbench.bench import noise, validity
 from qpbench.bench.beyond_results import (
     BEYOND_DIR,
     RESULTS_FILE,
@@ -50,7 +51,7 @@ from qpbench.bench.beyond_results import (
 )
 from qpbench.bench.runner import RunSummary, SolverChoice, resolve_solvers, split_list
 from qpbench.bench.worker import SolveTask, Worker
-from qpbench.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, QPBenchError, one_line
+from qpbench.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, QPBenchError, RunError, one_line
 from qpbench.instances.dense_sets import DENSE_DIR, count_constraints, load_dense_set
 from qpbench.solvers import kkt
 from qpbench.solvers.settings import LEVELS, SOLVERS, SettingsLevel, custom_solver_info
@@ -246,7 +247,6 @@ def _task(p: _Problem, solver: SolverChoice, level: str, time_limit: float) -> S
         repeats=1,
         sparse=solver.info.sparse,
         time_limit=time_limit,
-        warm_up=False,
     )
 
 
@@ -393,8 +393,8 @@ def _run_on_cluster(
 ) -> None:
     """Each job a Dask task (:func:`solve_problem_task`); rows written as tasks finish.
 
-    A task lost on the cluster (its Dask workers kept dying) is recorded as
-    ``crashed`` rows, as the serial run records a solve that killed its process.
+    A task lost on the cluster (its Dask workers kept dying) stops the run with
+    :class:`~qpbench.errors.RunError` (exit status 1); none of its rows are stored.
     """
     from qpbench import cluster as dask_cluster
 
@@ -408,28 +408,15 @@ def _run_on_cluster(
             config.cluster, workers, "beyond", solve_problem_task, tasks
         ):
             p, todo = done.key
-            if done.error is None:
-                rows = done.result
-            else:
-                rows = [
-                    _lost_row(p, solver, level, config.time_limit, done.error)
-                    for solver, level in todo
-                ]
-            for row in rows:
+            if done.error is not None:
+                raise RunError(
+                    f"beyond: a task was lost on the cluster ({type(done.error).__name__}: "
+                    f"{done.error}); its rows were not stored, a rerun computes them"
+                )
+            for row in done.result:
                 _record(store, summary, bar, row)
     except KeyboardInterrupt:
         summary.interrupted = True
-
-
-def _lost_row(
-    p: _Problem, solver: SolverChoice, level: str, time_limit: float, error: BaseException
-) -> dict[str, Any]:
-    from qpbench.bench.worker import SolveOutcome
-
-    outcome = SolveOutcome(
-        status="crashed", error=f"task lost on the cluster ({type(error).__name__}: {error})"
-    )
-    return _row(p, solver, level, _task(p, solver, level, time_limit), outcome)
 
 
 def _run_jobs(
@@ -438,7 +425,9 @@ def _run_jobs(
     """Drain ``jobs`` with ``config.workers`` threads, each driving its own worker process."""
     stop = threading.Event()
     count_lock = threading.Lock()
-    workers = [Worker() for _ in range(min(config.workers, max(jobs.qsize(), 1)))]
+    # never more timed solver processes than cores: they would time the load
+    n_workers = min(config.workers, max(jobs.qsize(), 1), os.cpu_count() or 1)
+    workers = [Worker() for _ in range(n_workers)]
 
     failures: list[BaseException] = []
 
@@ -450,10 +439,13 @@ def _run_jobs(
             stop.set()
 
     def _drain(worker: Worker) -> None:
+        worker.ensure_started()
+        noise.calibrate(worker, config.out, "beyond", "before", n_workers)
         while not stop.is_set():
             try:
                 p, todo = jobs.get_nowait()
             except queue.Empty:
+                noise.calibrate(worker, config.out, "beyond", "after", n_workers)
                 return
             for solver, level in todo:
                 task = _task(p, solver, level, config.time_limit)

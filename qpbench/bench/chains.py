@@ -1,25 +1,42 @@
-"""``hot`` rows of ``qpbench solve``: each chain of steps through one solver session.
+"""The timing protocol: every timed solver call of qpbench runs through here.
 
-A chain is one (scenario, solver, settings level): its instances in step
-order, solved inside one worker process (:mod:`qpbench.bench.worker`) by one
-session (:func:`qpbench.sessions.open_session`), each step warm-started from
-the session's previous solution, shifted one step along the horizon
-(:class:`qpbench.sessions.WarmStarter`, layout from the instance metadata).
+A *chain* is a list of instance files in step order, solved by one solver at one
+settings level with one start mode, inside one worker process
+(:mod:`qpbench.bench.worker`):
 
-Per step the child sends a ``tick`` before the session's update + solve (so the
-parent applies the time limit to each step) and a ``step`` message with its
-outcome after it, so that every finished step is a row even if a later one
-crashes; it then waits for the parent's ``next``, so that the parent's work on
-the row never overlaps the next timed step. The row's ``runtime`` is what the
-loop pays per step, the session's data update + solve (one call, no repeats:
-a repeat would solve from a different state); the session's setup is
-``setup_time``, on the row of the step where it was opened.
+- ``cold``: one qpsolvers call per step, without initial values;
+- ``warm``: one qpsolvers call per step, started from initial values the parent
+  gives per step (the previous step's cold solution);
+- ``hot``: one persistent session (:func:`qpbench.sessions.open_session`) for the
+  whole chain, each step warm-started from the session's previous solution,
+  shifted one step along the horizon (:class:`qpbench.sessions.WarmStarter`).
 
-A crash or a hang at a step is that step's row (``crashed`` / ``timeout``);
-the worker is restarted and the chain goes on at the next step with a fresh
-session, started cold. The child also reopens a session when the problem's
-structure changes (:class:`~qpbench.sessions.SessionError`) or when opening it
-raised. ``session_reopens`` counts the reopenings of the chain so far.
+The same rules hold for every start and every path that runs a chain (serial
+``qpbench solve``, its Dask executor, ``qpbench beyond``):
+
+- the timed region is the solver call only (``hot``: the session's data update +
+  solve), measured with :func:`time.perf_counter` in the process that runs it;
+- between two timed calls the child only takes the next QP from memory (the
+  files are read ahead, :data:`READ_AHEAD` at a time) and builds the warm start.
+  It never waits on the parent: each finished step goes into the pipe without an
+  answer expected (:data:`FLUSH_STEPS`), the parent computes the metrics and
+  writes the rows while the child goes on, and the time limit is enforced through a watchdog in
+  shared memory (:func:`qpbench.bench.worker.arm`);
+- there is no untimed warm-up call: ``passes`` = R means R passes over the
+  chain, each step's runtime the median over the passes (``runtime_min`` its
+  minimum). A ``hot`` pass reopens the session from the chain's start state, so
+  every pass solves the same sequence;
+- with ``pace`` (τ per step), each step starts at the next τ tick after the
+  previous step ended (the child sleeps until the tick), as a real-time loop
+  runs; otherwise the steps run back to back.
+
+A crash or a hang at a step is that step's row (``crashed`` / ``timeout``); the
+worker is restarted, steps of the chain that finished but were not reported yet
+are run again from the last reported state, and the chain goes on after the
+failed step with a fresh session, started cold. The child also reopens a
+session when the problem's structure changes
+(:class:`~qpbench.sessions.SessionError`) or when opening it raised.
+``session_reopens`` counts the reopenings of the chain so far.
 """
 
 from __future__ import annotations
@@ -37,12 +54,17 @@ import numpy as np
 import qpsolvers
 
 from qpbench.bench.worker import (
+    GRACE,
+    STARTUP_TIMEOUT,
     SolveOutcome,
+    SolveTask,
     TaskError,
     Worker,
     WorkerDiedError,
     _as_array,
     _load_function,
+    _resolve,
+    arm,
     split_spec,
 )
 from qpbench.instances.load import InstanceCache
@@ -50,10 +72,25 @@ from qpbench.sessions.warm_start import DEFAULT_WARM_MODE
 
 logger = logging.getLogger(__name__)
 
+#: Starts a chain can have.
+CHAIN_STARTS = ("cold", "warm", "hot")
+#: Seconds between two batches of finished steps sent by the child (at the most).
+FLUSH_SECONDS = 0.25
+#: Steps in one batch, at the most. One: each finished step is in the pipe (the
+#: kernel's buffer) before the next timed call, so a crash loses none and no step
+#: is ever solved twice; the send does not wait for the parent, which reads it at
+#: once and builds the row on another core.
+FLUSH_STEPS = 1
+#: Instance files read ahead into memory before their timed calls.
+READ_AHEAD = 64
+
+#: Initial values of one ``warm`` step: ``x0`` and extra solver options (duals).
+StepInit = tuple[np.ndarray | None, dict[str, Any]]
+
 
 @dataclass
 class ChainTask:
-    """Consecutive steps of one chain to run through one session.
+    """Consecutive steps of one chain to time.
 
     Attributes
     ----------
@@ -64,16 +101,28 @@ class ChainTask:
     options
         The solver's options for every step.
     time_limit
-        Limit on each step (update + solve, and the setup at an opening) [s].
+        Limit on each call (``hot``: update + solve, and the setup at an
+        opening) [s].
+    start
+        ``cold``, ``warm`` or ``hot``.
+    passes
+        Passes over the chain (``--repeats``).
+    sparse
+        ``cold``/``warm``: give the solver CSC matrices (converted untimed).
+    inits
+        ``warm``: per step, the initial values (None: not warm-started).
+    pace
+        Per step, the deadline τ [s] whose ticks start the steps; None: back
+        to back.
     warm_mode
-        ``shifted`` or ``unshifted``.
+        ``hot``: ``shifted`` or ``unshifted``.
     warm
-        ``(x, y, z, z_box)`` of the step before the first one (a resumed
-        chain), or None.
+        ``hot``: ``(x, y, z, z_box)`` of the step before the first one (a
+        resumed chain), or None.
     reopens
-        Reopenings of the chain before this task.
+        ``hot``: reopenings of the chain before this task.
     steps
-        Step indices of ``paths``; a step that does not follow its
+        Step indices of ``paths``; a ``hot`` step that does not follow its
         predecessor (a dump of every k-th step) is solved in the same session
         without a warm start. None: all consecutive.
     """
@@ -82,10 +131,31 @@ class ChainTask:
     solver: str
     options: dict[str, Any]
     time_limit: float
+    start: str = "hot"
+    passes: int = 1
+    sparse: bool = False
+    inits: list[StepInit | None] | None = None
+    pace: list[float] | None = None
     warm_mode: str = DEFAULT_WARM_MODE
     warm: tuple[np.ndarray | None, ...] | None = None
     reopens: int = 0
     steps: list[int] | None = None
+
+    def part(self, indices: list[int], warm: Any, reopens: int) -> ChainTask:
+        """The same task on ``paths[indices]``, from ``warm`` after ``reopens``."""
+
+        def pick(values: list[Any] | None) -> list[Any] | None:
+            return None if values is None else [values[i] for i in indices]
+
+        return replace(
+            self,
+            paths=[self.paths[i] for i in indices],
+            steps=pick(self.steps),
+            inits=pick(self.inits),
+            pace=pick(self.pace),
+            warm=warm,
+            reopens=reopens,
+        )
 
 
 @dataclass
@@ -97,15 +167,15 @@ class ChainStep:
     index
         Position in the task's ``paths``.
     outcome
-        Status, solution and the step time (``runtimes[0]``) [s].
+        Status, solution and the step's times over the passes [s].
     setup
-        The session's setup time if it was opened at this step [s], else None.
+        ``hot``: the session's setup time if it was opened at this step [s].
     native
-        Whether the session keeps the solver's native workspace.
+        ``hot``: whether the session keeps the solver's native workspace.
     warm_started
-        Whether a warm start was given.
+        Whether initial values were given.
     reopens
-        Reopenings of the chain up to and including this step.
+        ``hot``: reopenings of the chain up to and including this step.
     """
 
     index: int
@@ -132,98 +202,259 @@ def _solution_from(warm: tuple[np.ndarray | None, ...], problem: qpsolvers.Probl
 _CHILD_CACHE = InstanceCache()
 
 
-def _wait_for_parent(conn: Connection) -> None:
-    """Block until the parent has recorded the step (it then sends ``next``).
+def _to_csc(problem: qpsolvers.Problem) -> qpsolvers.Problem:
+    import scipy.sparse as spa
 
-    So the parent's work on a row (metrics, journal) never runs while the
-    child times the next step: on a loaded machine it would compete for a core.
-    """
-    kind, _ = conn.recv()
-    if kind != "next":
-        raise RuntimeError(f"chain: expected 'next' from the parent, got {kind!r}")
+    def csc(m: Any) -> Any:
+        return None if m is None else spa.csc_matrix(m)
+
+    return qpsolvers.Problem(
+        csc(problem.P),
+        problem.q,
+        csc(problem.G),
+        problem.h,
+        csc(problem.A),
+        problem.b,
+        problem.lb,
+        problem.ub,
+    )
+
+
+def _load(path: str, sparse: bool) -> tuple[qpsolvers.Problem, dict[str, Any]]:
+    """The instance at ``path`` (an instance file or a Maros-Meszaros ``.mat``)."""
+    import scipy.sparse as spa
+
+    if path.endswith(".mat"):
+        from qpbench.instances.dense_sets import read_mat_problem
+
+        problem, meta = read_mat_problem(Path(path)), {}
+        problem.check_constraints()
+    else:
+        problem, meta, _ = _CHILD_CACHE.get(Path(path))
+    if sparse and not spa.issparse(problem.P):
+        problem = _to_csc(problem)
+    return problem, meta
+
+
+class _Pacer:
+    """Starts each step at the next τ tick (sleeping until it), or at once."""
+
+    def __init__(self, pace: list[float] | None) -> None:
+        self.pace = pace
+        self.next_tick = time.perf_counter()
+
+    def wait(self, i: int) -> None:
+        if self.pace is None:
+            return
+        tau = self.pace[i]
+        now = time.perf_counter()
+        if self.next_tick < now:  # an overrun: the next tick after now
+            self.next_tick += tau * (1 + int((now - self.next_tick) // tau))
+        time.sleep(max(0.0, self.next_tick - now))
+        self.next_tick += tau
+
+
+class _Sender:
+    """The child's batches of finished steps (never waits for an answer)."""
+
+    def __init__(self, conn: Connection) -> None:
+        self.conn = conn
+        self.buffer: list[ChainStep] = []
+        self.last = time.perf_counter()
+
+    def add(self, step: ChainStep) -> None:
+        self.buffer.append(step)
+        if len(self.buffer) >= FLUSH_STEPS or time.perf_counter() - self.last > FLUSH_SECONDS:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.buffer:
+            self.conn.send(("steps", self.buffer))
+        self.buffer = []
+        self.last = time.perf_counter()
+
+
+def _fill(outcome: SolveOutcome, solution: Any) -> None:
+    outcome.x = _as_array(solution.x)
+    outcome.y = _as_array(solution.y)
+    outcome.z = _as_array(solution.z)
+    outcome.z_box = _as_array(getattr(solution, "z_box", None))
+
+
+def _error_tail(exc: BaseException) -> str:
+    return "".join(traceback.format_exception_only(type(exc), exc)).strip()
+
+
+class _Calls:
+    """``cold`` and ``warm`` steps: one qpsolvers call each."""
+
+    def __init__(self, task: ChainTask, functions: dict[str, Callable[..., Any]]) -> None:
+        self.task = task
+        self.solve = _resolve(task.solver, functions)
+
+    def start_pass(self) -> None:
+        pass
+
+    def step(self, i: int, problem: qpsolvers.Problem, meta: dict, watchdog: Any) -> tuple:
+        """One timed call: ``(elapsed or None, solution or None, error, setup, native, warm)``."""
+        task = self.task
+        init = task.inits[i] if task.inits is not None else None
+        x0, extra = (None, {}) if init is None else (init[0], init[1])
+        options = {**task.options, **extra} if extra else task.options
+        initvals = None if x0 is None else np.array(x0, dtype=float)
+        arm(watchdog, task.time_limit + GRACE, i)
+        start = time.perf_counter()
+        try:
+            solution = self.solve(problem, initvals=initvals, verbose=False, **options)
+        except Exception as exc:  # no call returned: no runtime (an ``error`` row)
+            arm(watchdog, STARTUP_TIMEOUT, i)
+            return None, None, _error_tail(exc), None, None, initvals is not None
+        elapsed = time.perf_counter() - start
+        arm(watchdog, STARTUP_TIMEOUT, i)
+        return elapsed, solution, None, None, None, initvals is not None
+
+    def close(self) -> None:
+        pass
+
+
+class _Session:
+    """``hot`` steps: one persistent session, warm from its previous solution."""
+
+    def __init__(self, task: ChainTask, functions: dict[str, Callable[..., Any]]) -> None:
+        self.task = task
+        name, target = split_spec(task.solver)
+        self.name = name
+        self.function = None
+        if target is not None:
+            if target not in functions:
+                functions[target] = _load_function(target)
+            self.function = functions[target]
+        self.session: Any = None
+        self.starter: Any = None
+        self.previous: Any = None
+        self.reopens = task.reopens
+        self.first = True
+
+    def start_pass(self) -> None:
+        self.close()
+        self.previous = None
+        self.reopens = self.task.reopens
+        self.first = True
+
+    def step(self, i: int, problem: qpsolvers.Problem, meta: dict, watchdog: Any) -> tuple:
+        from qpbench.schemes.layout import layout_from_metadata
+        from qpbench.sessions import SessionError, WarmStarter, open_session
+
+        task = self.task
+        if self.starter is None:  # the sparse form (9) has no horizon layout: unshifted
+            self.starter = WarmStarter(task.warm_mode, layout_from_metadata(meta))
+        if i == 0 and task.warm is not None:
+            self.previous = _solution_from(task.warm, problem)
+        elif i > 0 and task.steps is not None and task.steps[i] != task.steps[i - 1] + 1:
+            self.previous = None  # not the step after: nothing to shift
+        warm = self.starter(self.previous, problem)
+        setup = None
+        arm(watchdog, task.time_limit + GRACE, i)
+        start = time.perf_counter()
+        try:
+            if self.session is None:
+                if i > 0:
+                    self.reopens += 1
+                self.session = open_session(
+                    self.name, problem, task.options, function=self.function
+                )
+                setup = self.session.timing.setup
+            try:
+                solution = self.session.solve(problem, warm)
+            except SessionError as exc:
+                logger.info("%s: %s; reopening", self.name, exc)
+                self.session.close()
+                self.session = open_session(
+                    self.name, problem, task.options, function=self.function
+                )
+                self.reopens += 1
+                setup = (setup or 0.0) + self.session.timing.setup
+                solution = self.session.solve(problem, warm)
+        except Exception as exc:  # opening raised: an error row, reopen next step
+            elapsed = time.perf_counter() - start
+            arm(watchdog, STARTUP_TIMEOUT, i)
+            self.session = None
+            self.previous = None
+            return elapsed, None, _error_tail(exc), setup, None, warm is not None
+        arm(watchdog, STARTUP_TIMEOUT, i)
+        elapsed = self.session.timing.step
+        self.previous = solution if solution.found else None
+        return elapsed, solution, None, setup, bool(self.session.native), warm is not None
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.session.close()
+        self.session = None
 
 
 def child_chain(
-    conn: Connection, task: ChainTask, functions: dict[str, Callable[..., Any]]
+    conn: Connection, watchdog: Any, task: ChainTask, functions: dict[str, Callable[..., Any]]
 ) -> dict[str, int]:
-    """Run a chain in the worker process (see module docstring)."""
-    from qpbench.schemes.layout import layout_from_metadata
-    from qpbench.sessions import SessionError, WarmStarter, open_session
+    """Time a chain in the worker process (see the module docstring)."""
     from qpbench.solvers.settings import SOLVERS, custom_solver_info
 
     name, target = split_spec(task.solver)
-    function = None
-    if target is not None:
-        if target not in functions:
-            functions[target] = _load_function(target)
-        function = functions[target]
     info = (SOLVERS.get(name) if target is None else None) or custom_solver_info(name)
-    session: Any = None
-    starter: WarmStarter | None = None
-    previous: Any = None
-    reopens = task.reopens
+    runner: _Calls | _Session = (
+        _Session(task, functions) if task.start == "hot" else _Calls(task, functions)
+    )
+    sparse = task.sparse and task.start != "hot"
+    n = len(task.paths)
+    times: list[list[float]] = [[] for _ in range(n)]
+    solver_times: list[list[float]] = [[] for _ in range(n)]
+    over: set[int] = set()  # steps past the time limit in an earlier pass: not repeated
+    sender = _Sender(conn)
     try:
-        for i, path in enumerate(task.paths):
-            problem, meta, _ = _CHILD_CACHE.get(Path(path))
-            if starter is None:  # the sparse form (9) has no horizon layout: unshifted
-                starter = WarmStarter(task.warm_mode, layout_from_metadata(meta))
-            if i == 0 and task.warm is not None:
-                previous = _solution_from(task.warm, problem)
-            elif i > 0 and task.steps is not None and task.steps[i] != task.steps[i - 1] + 1:
-                previous = None  # not the step after: nothing to shift
-            warm = starter(previous, problem)
-            setup = None
-            conn.send(("tick", i))
-            start = time.perf_counter()
-            try:
-                if session is None:
-                    if i > 0:
-                        reopens += 1
-                    session = open_session(name, problem, task.options, function=function)
-                    setup = session.timing.setup
-                try:
-                    solution = session.solve(problem, warm)
-                except SessionError as exc:
-                    logger.info("%s: %s; reopening", name, exc)
-                    session.close()
-                    session = open_session(name, problem, task.options, function=function)
-                    reopens += 1
-                    setup = (setup or 0.0) + session.timing.setup
-                    solution = session.solve(problem, warm)
-            except Exception as exc:  # opening raised: an error row, reopen next step
-                tail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
-                elapsed = time.perf_counter() - start
-                session = None
-                previous = None
-                outcome = SolveOutcome(status="error", runtimes=[elapsed], error=tail)
-                conn.send(("step", ChainStep(i, outcome, setup, None, warm is not None, reopens)))
-                _wait_for_parent(conn)
-                continue
-            elapsed = session.timing.step
-            extras = solution.extras if isinstance(solution.extras, dict) else {}
-            found = bool(solution.found)
-            outcome = SolveOutcome(status="solved" if found else "not_solved", found=found)
-            if extras.get("status") == "error" and "error" in extras:
-                outcome.status, outcome.error = "error", str(extras["error"])
-            if elapsed > task.time_limit:
-                outcome.status = "timeout"
-            outcome.runtimes = [elapsed]
-            solver_time = info.solver_time(solution)
-            if solver_time is not None:
-                outcome.solver_times = [solver_time]
-            outcome.iterations = info.iterations(solution)
-            outcome.x = _as_array(solution.x)
-            outcome.y = _as_array(solution.y)
-            outcome.z = _as_array(solution.z)
-            outcome.z_box = _as_array(getattr(solution, "z_box", None))
-            step = ChainStep(i, outcome, setup, bool(session.native), warm is not None, reopens)
-            conn.send(("step", step))
-            _wait_for_parent(conn)
-            previous = solution if found else None
+        for p in range(task.passes):
+            last = p == task.passes - 1
+            runner.start_pass()
+            pacer = _Pacer(task.pace)
+            for chunk in range(0, n, READ_AHEAD):
+                loaded = []
+                for i in range(chunk, min(n, chunk + READ_AHEAD)):
+                    arm(watchdog, STARTUP_TIMEOUT, i)
+                    loaded.append(_load(task.paths[i], sparse))
+                for j, (problem, meta) in enumerate(loaded):
+                    i = chunk + j
+                    if i in over and task.start != "hot":
+                        continue
+                    pacer.wait(i)
+                    elapsed, solution, error, setup, native, warm = runner.step(
+                        i, problem, meta, watchdog
+                    )
+                    if elapsed is not None:
+                        times[i].append(elapsed)
+                    if solution is not None:
+                        solver_time = info.solver_time(solution)
+                        if solver_time is not None:
+                            solver_times[i].append(solver_time)
+                    if elapsed is not None and elapsed > task.time_limit:
+                        over.add(i)
+                    if not last:
+                        continue
+                    outcome = SolveOutcome(status="error", runtimes=times[i], error=error)
+                    outcome.solver_times = solver_times[i]
+                    if solution is not None:
+                        extras = solution.extras if isinstance(solution.extras, dict) else {}
+                        outcome.found = bool(solution.found)
+                        outcome.status = "solved" if outcome.found else "not_solved"
+                        if extras.get("status") == "error" and "error" in extras:
+                            outcome.status, outcome.error = "error", str(extras["error"])
+                        outcome.iterations = info.iterations(solution)
+                        _fill(outcome, solution)
+                    if i in over:
+                        outcome.status = "timeout"
+                    reopens = getattr(runner, "reopens", 0)
+                    sender.add(ChainStep(i, outcome, setup, native, warm, reopens))
+        sender.flush()
     finally:
-        if session is not None:
-            session.close()
-    return {"reopens": reopens}
+        runner.close()
+    return {"reopens": getattr(runner, "reopens", 0)}
 
 
 # --------------------------------------------------------------- parent side
@@ -232,43 +463,68 @@ def child_chain(
 def run_chain(worker: Worker, task: ChainTask, on_step: Callable[[ChainStep], None]) -> int:
     """Run a chain to its end, whatever happens; return its reopenings.
 
-    ``on_step`` gets every step, in order, with ``index`` into ``task.paths``:
-    the finished ones, and a ``crashed``/``timeout``/``error`` outcome for a step
-    during which the worker died, hung or the task raised.
+    ``on_step`` gets every step once, with ``index`` into ``task.paths``: the
+    finished ones, and a ``crashed``/``timeout``/``error`` outcome for the step
+    during which the worker died, hung or the task raised. Steps that finished
+    but were not reported before such a failure are run again.
     """
-    remaining = list(range(len(task.paths)))
+    pending: list[tuple[list[int], Any, int]] = [
+        (list(range(len(task.paths))), task.warm, task.reopens)
+    ]
     reopens = task.reopens
-    warm = task.warm
-    while remaining:
-        sub = replace(
-            task,
-            paths=[task.paths[i] for i in remaining],
-            steps=None if task.steps is None else [task.steps[i] for i in remaining],
-            warm=warm,
-            reopens=reopens,
-        )
-        seen = {"done": 0, "reopens": reopens}
+    while pending:
+        indices, warm, reopens = pending.pop(0)
+        sub = task.part(indices, warm, reopens)
+        reported: list[ChainStep] = []
 
-        def got(step: ChainStep, offsets: list[int] = remaining, seen: dict = seen) -> None:
-            step.index = offsets[step.index]
-            seen["done"] += 1
-            seen["reopens"] = step.reopens
-            on_step(step)
+        def got(
+            batch: list[ChainStep], indices: list[int] = indices, seen: list = reported
+        ) -> None:
+            for step in batch:
+                step.index = indices[step.index]
+                seen.append(step)
+                on_step(step)
 
         try:
-            result = worker.run_streaming(
-                "chain", sub, task.time_limit, f"running a {task.solver} chain", on_step=got
-            )
-            return int(result["reopens"])
+            result = worker.run_chain_task(sub, got)
+            reopens = int(result["reopens"])
+            continue
         except (WorkerDiedError, TaskError) as exc:
             status = exc.status if isinstance(exc, WorkerDiedError) else "error"
-            failed = remaining[seen["done"]]
-            reopens = seen["reopens"]
-            logger.info("%s chain: step %d %s (%s)", task.solver, failed, status, exc)
+            done = len(reported)
+            failed = max(done, exc.index if isinstance(exc, WorkerDiedError) else done)
+            failed = min(failed, len(indices) - 1)
+            if reported:
+                reopens = reported[-1].reopens
+            logger.info("%s chain: step %d %s (%s)", task.solver, indices[failed], status, exc)
             outcome = SolveOutcome(status=status, error=str(exc))
-            on_step(ChainStep(failed, outcome, reopens=reopens))
-            remaining = remaining[seen["done"] + 1 :]
-            if remaining:
-                reopens += 1  # a fresh session at the next step
-            warm = None
+            on_step(ChainStep(indices[failed], outcome, reopens=reopens))
+            if done < failed:  # finished but unreported: again, from the last reported state
+                last = reported[-1].outcome if reported else None
+                again = warm if last is None else None
+                if last is not None and last.found:
+                    again = (last.x, last.y, last.z, last.z_box)
+                pending.append((indices[done:failed], again, reopens + 1))
+                reopens += 1
+            rest = indices[failed + 1 :]
+            if rest:
+                pending.append((rest, None, reopens + 1))  # a fresh session at the next step
     return reopens
+
+
+def solve_one(worker: Worker, task: SolveTask) -> SolveOutcome:
+    """One (instance, solver, start) as a chain of one step; failures are outcomes."""
+    inits = None if task.initvals is None else [(task.initvals, {})]
+    chain = ChainTask(
+        paths=[task.path],
+        solver=task.solver,
+        options=task.options,
+        time_limit=task.time_limit,
+        start="cold" if task.initvals is None else "warm",
+        passes=task.repeats,
+        sparse=task.sparse,
+        inits=inits,
+    )
+    steps: list[ChainStep] = []
+    run_chain(worker, chain, steps.append)
+    return steps[0].outcome

@@ -19,9 +19,13 @@ and each requested solver and settings level, the QP is solved
   (:mod:`qpbench.bench.chains`). ``runtime`` is the session's data update +
   solve, one call per step; ``setup_time`` the session's setup.
 
-Each cold and warm entry is the median of ``R`` calls after one untimed
-warm-up, measured in a worker process (:mod:`qpbench.bench.worker`) that is
-restarted if a solver crashes it. Every row has the scenario's sampling
+Every start runs as a chain of steps in step order, timed by one protocol
+(:mod:`qpbench.bench.chains`) in a worker process (:mod:`qpbench.bench.worker`)
+that is restarted if a solver crashes it: ``--repeats R`` is R passes over the
+chain, a row's runtime the median of its step over the passes, with no untimed
+warm-up. ``paced`` rows are ``hot`` chains whose steps start at the τ ticks.
+A noise-floor workload is timed the same way before and after the chains
+(:mod:`qpbench.bench.noise`). Every row has the scenario's sampling
 interval ``tau`` and ``deadline_miss`` (``runtime`` > τ, or no runtime).
 The metrics (:mod:`qpbench.solvers.kkt`) are computed against a reference solution
 computed once per instance and cached (:mod:`qpbench.bench.reference_cache`). Rows
@@ -48,19 +52,18 @@ import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
 
-from qpbench.bench import reference_cache, validity
-from qpbench.bench.chains import ChainStep, ChainTask, run_chain
+from qpbench.bench import noise, reference_cache
+from qpbench.bench.chains import ChainStep, ChainTask, StepInit, run_chain
 from qpbench.bench.initvals import dual_options
 from qpbench.bench.results import RESULTS_FILE, ResultsStore
+from qpbench.bench.rows import Instance as _Instance
+from qpbench.bench.rows import make_row
 from qpbench.bench.worker import (
-    SolveOutcome,
-    SolveTask,
     TaskError,
     Worker,
     WorkerDiedError,
@@ -80,7 +83,7 @@ from qpbench.instances import discovery
 from qpbench.instances.load import InstanceCache, load_instance
 from qpbench.sessions.warm_start import DEFAULT_WARM_MODE
 from qpbench.sessions.warm_start import MODES as WARM_MODES
-from qpbench.solvers import is_installed, kkt, register_mpc_solvers, register_solvers
+from qpbench.solvers import is_installed, register_mpc_solvers, register_solvers
 from qpbench.solvers.settings import (
     DEFAULT_SOLVERS,
     LEVELS,
@@ -154,7 +157,8 @@ def split_list(values: Sequence[str]) -> list[str]:
     return out
 
 
-STARTS = ("cold", "warm", "hot")
+#: Start modes: ``paced`` is a ``hot`` chain whose steps start at the τ ticks.
+STARTS = ("cold", "warm", "hot", "paced")
 #: Start modes run when none is given.
 DEFAULT_STARTS = ("cold", "warm")
 #: Warm-start modes of the ``hot`` rows.
@@ -175,7 +179,8 @@ class SolveConfig:
     starts
         Start modes (:data:`STARTS`).
     repeats
-        Timed calls after one untimed warm-up; the runtime is their median.
+        Passes over each chain (no untimed warm-up); a row's runtime is the
+        median of its step over the passes.
     out
         Results directory.
     time_limit
@@ -199,6 +204,8 @@ class SolveConfig:
         rows on (:mod:`qpbench.bench.distributed`); None: in this process.
     workers
         Worker processes of a ``local`` cluster (None: one per core).
+    tau
+        Deadline τ of the steps whose files carry none [s]; None: no deadline.
     """
 
     dirs: tuple[Path, ...]
@@ -216,6 +223,7 @@ class SolveConfig:
     warm_mode: str = DEFAULT_WARM_MODE
     cluster: str | None = None
     workers: int | None = None
+    tau: float | None = None
 
     def validate(self) -> None:
         """Raise :class:`~qpbench.errors.QPBenchError` naming the first bad field."""
@@ -237,6 +245,8 @@ class SolveConfig:
         ):
             if not (value > 0 and math.isfinite(value)):
                 _bad_usage(f"{name} must be a positive number of seconds, got {value}")
+        if self.tau is not None and not (self.tau > 0 and math.isfinite(self.tau)):
+            _bad_usage(f"--tau must be a positive number of seconds, got {self.tau}")
         if self.max_steps is not None and self.max_steps < 1:
             _bad_usage("--max-steps must be at least 1")
 
@@ -263,20 +273,8 @@ def resolve_solvers(names: Sequence[str], summary: RunSummary) -> list[SolverCho
     return choices
 
 
-@dataclass
-class _Instance:
-    ref: discovery.InstanceRef
-    sha256: str
-    n: int
-    n_eq: int
-    n_ineq: int
-    tau: float | None = None
-
-
 #: A previous step's solution: x, y, z, z_box (qpsolvers conventions).
 Previous = tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None, np.ndarray | None]
-#: The ``hot`` chains of a run: (chain, solver, level) -> (solver, instance files).
-HotChains = dict[tuple[str, str, str], tuple[SolverChoice, list[discovery.InstanceRef]]]
 #: What a resumed hot chain starts from: stored solutions, keyed (chain, solver,
 #: level, step), and the stored ``session_reopens`` per (chain, solver, level).
 HotResume = tuple[dict[tuple[str, str, str, int], Previous], dict[tuple[str, str, str], int]]
@@ -338,74 +336,17 @@ def _reopens_from_store(store: ResultsStore) -> dict[tuple[str, str, str], int]:
     return {key: int(value) for key, value in grouped.items()}
 
 
-def _deadline_miss(runtime: float | None, tau: float | None) -> bool | None:
-    """Whether a step missed its deadline τ (no runtime: a miss); None without τ."""
-    if tau is None:
-        return None
-    return runtime is None or not math.isfinite(runtime) or runtime > tau
-
-
-def _make_row(
-    inst: _Instance,
-    solver: SolverChoice,
-    level: str,
-    start: str,
-    outcome: SolveOutcome,
-    metrics: kkt.KKTMetrics,
-    ref: reference_cache.CachedReference,
-    task: SolveTask,
-    warm_started: bool,
-    extra: dict[str, Any] | None = None,
-) -> dict[str, Any]:
-    tol = LEVELS[level].success_tol
-    success = outcome.status == "solved" and outcome.found and metrics.within(tol)
-    return {
-        "instance": inst.ref.name,
-        "formulation": inst.ref.formulation,
-        "scenario": inst.ref.scenario,
-        "step": inst.ref.step,
-        "n": inst.n,
-        "n_eq": inst.n_eq,
-        "n_ineq": inst.n_ineq,
-        "solver": solver.name,
-        "settings": level,
-        "start": start,
-        "found": outcome.found,
-        "status": outcome.status,
-        "runtime": outcome.runtime,
-        "solver_time": outcome.solver_time,
-        "iterations": outcome.iterations,
-        **metrics.as_dict(),
-        "x": outcome.x,
-        "y": outcome.y,
-        "z": outcome.z,
-        "success": bool(success),
-        "success_tol": tol,
-        "time_limit": task.time_limit,
-        "n_repeats": task.repeats,
-        "runtime_min": min(outcome.runtimes) if outcome.runtimes else None,
-        "runtime_max": max(outcome.runtimes) if outcome.runtimes else None,
-        "warm_started": warm_started,
-        "reference_solver": ref.solver if ref.accepted else None,
-        "z_box": outcome.z_box if outcome.z_box is not None and outcome.z_box.size else None,
-        "error": outcome.error,
-        "dump_dir": str(inst.ref.dump_dir),
-        "finished_at": datetime.now(UTC).isoformat(timespec="seconds"),
-        "tau": inst.tau,
-        "deadline_miss": _deadline_miss(outcome.runtime, inst.tau),
-        **(extra or {}),
-    }
-
-
 def _open(
     r: discovery.InstanceRef,
     manifests: dict[Path, dict[str, str]],
     cache: InstanceCache | None = None,
+    tau_default: float | None = None,
 ) -> tuple[_Instance, Any]:
     """Read and validate an instance file (also against its manifest's sha256).
 
-    With ``cache``, the problem is read through it (and kept there for the hot
-    chains, which solve it again).
+    With ``cache``, the problem is read through it (and kept there for the
+    chains, which solve it again). ``tau_default`` is the deadline τ [s] of a
+    file whose metadata has none (``--tau``).
 
     Raises
     ------
@@ -413,7 +354,7 @@ def _open(
         If the file is invalid.
     """
     problem, meta, _ = load_instance(r.path) if cache is None else cache.get(r.path)
-    tau = float(meta["tau"]) if "tau" in meta else None
+    tau = float(meta["tau"]) if "tau" in meta else tau_default
     if r.path.parent not in manifests:
         manifests[r.path.parent] = discovery.manifest_hashes(r.path.parent)
     expected = manifests[r.path.parent].get(r.path.name)
@@ -442,29 +383,11 @@ def _reference(
     return ref
 
 
-def run_solve(config: SolveConfig) -> RunSummary:
-    """Run the instance benchmark; rows go to ``config.out/results.parquet``.
-
-    Raises
-    ------
-    QPBenchError
-        On a bad config or when no instance file is found.
-    """
-    from tqdm import tqdm
-
-    config.validate()
-    started = time.perf_counter()
-    summary = RunSummary(out=config.out)
-    levels = list(config.settings)
-    starts = list(config.starts)
-    solvers = resolve_solvers(config.solvers, summary)
-    if not solvers:
-        summary.nothing_to_run = True
-        return summary
-
-    # Find instances; a duplicate relative name across dump dirs is skipped.
+def _find_instances(config: SolveConfig, summary: RunSummary) -> list[discovery.InstanceRef]:
+    """The instance files of the run; a duplicate relative name across dump dirs is skipped."""
     refs: list[discovery.InstanceRef] = []
     seen: set[str] = set()
+    windows = {name: (first, last) for name, first, last in config.windows}
     for d in config.dirs:
         if not Path(d).is_dir():
             summary.invalid.append((str(d), "not a directory"))
@@ -472,7 +395,6 @@ def run_solve(config: SolveConfig) -> RunSummary:
         found = discovery.discover(d, config.formulations)
         if config.max_steps is not None:
             found = [r for r in found if r.step < config.max_steps]
-        windows = {name: (first, last) for name, first, last in config.windows}
         found = [
             r
             for r in found
@@ -488,13 +410,29 @@ def run_solve(config: SolveConfig) -> RunSummary:
     if not refs:
         reasons = "; ".join(f"{path}: {reason}" for path, reason in summary.invalid)
         raise QPBenchError(f"solve: no instance files found ({reasons or 'empty'})")
+    return refs
 
-    out: Path = config.out
-    store = ResultsStore(out)
-    record_run(out, "qpbench solve")
-    plan: list[tuple[discovery.InstanceRef, list[tuple[SolverChoice, str, str]]]] = []
-    # hot rows to run, per chain (scenario or its sparse form, solver, level), in step order
-    chains: HotChains = {}
+
+#: The chains of a run: (chain, solver, level, start) -> (solver, instance files in step order).
+Chains = dict[tuple[str, str, str, str], tuple[SolverChoice, list[discovery.InstanceRef]]]
+
+
+def plan_chains(
+    refs: list[discovery.InstanceRef],
+    solvers: list[SolverChoice],
+    levels: list[str],
+    starts: list[str],
+    store: ResultsStore,
+    summary: RunSummary,
+) -> tuple[list[discovery.InstanceRef], Chains]:
+    """The instances to open and the missing rows of the run, as chains in step order.
+
+    Every start is a chain (:mod:`qpbench.bench.chains`); ``cold`` chains come
+    before the ``warm`` ones of the same (chain, solver, level), which start from
+    their solutions, and ``hot`` and ``paced`` chains come last.
+    """
+    to_open: list[discovery.InstanceRef] = []
+    chains: Chains = {}
     for r in sorted(refs, key=lambda r: (_chain(r.scenario, r.name), r.step)):
         wanted = [
             w
@@ -503,29 +441,47 @@ def run_solve(config: SolveConfig) -> RunSummary:
         ]
         todo = [w for w in wanted if not store.has((r.name, w[0].name, w[1], w[2]))]
         summary.present_rows += len(wanted) - len(todo)
-        for solver, level, _ in (w for w in todo if w[2] == "hot"):
-            chains.setdefault((_chain(r.scenario, r.name), solver.name, level), (solver, []))[
-                1
-            ].append(r)
-        todo = [w for w in todo if w[2] != "hot"]
-        if todo or any(w[2] == "hot" for w in wanted):
-            plan.append((r, todo))  # hot rows need the instance's reference too
-    n_tasks = sum(len(todo) for _, todo in plan) + sum(len(c[1]) for c in chains.values())
+        for solver, level, start in todo:
+            key = (_chain(r.scenario, r.name), solver.name, level, start)
+            chains.setdefault(key, (solver, []))[1].append(r)
+        if wanted:
+            to_open.append(r)  # warm and hot rows need the steps stored before, too
+    order = {start: i for i, start in enumerate(STARTS)}
+    ordered = dict(sorted(chains.items(), key=lambda kv: (order[kv[0][3]] >= 2, order[kv[0][3]])))
+    return to_open, ordered
+
+
+def run_solve(config: SolveConfig) -> RunSummary:
+    """Run the instance benchmark; rows go to ``config.out/results.parquet``.
+
+    Raises
+    ------
+    QPBenchError
+        On a bad config or when no instance file is found.
+    RunError
+        When the solver worker cannot start (nothing of the run is stored).
+    """
+    from tqdm import tqdm
+
+    config.validate()
+    started = time.perf_counter()
+    summary = RunSummary(out=config.out)
+    levels = list(config.settings)
+    starts = list(config.starts)
+    solvers = resolve_solvers(config.solvers, summary)
+    if not solvers:
+        summary.nothing_to_run = True
+        return summary
+    refs = _find_instances(config, summary)
+    out: Path = config.out
+    store = ResultsStore(out)
+    record_run(out, "qpbench solve")
+    to_open, chains = plan_chains(refs, solvers, levels, starts, store, summary)
     if config.cluster is not None:
         from qpbench.bench.distributed import solve_on_cluster
 
-        return solve_on_cluster(config, plan, store, summary, started, hot=chains)
-    manifests: dict[Path, dict[str, str]] = {}
-
-    resume_x = _initvals_from_store(store) if store.n_existing and "warm" in starts else {}
-    resume_hot = _initvals_from_store(store, "hot") if store.n_existing and chains else {}
-    stored_reopens = _reopens_from_store(store) if store.n_existing and chains else {}
-    # cold-start solutions of this run, keyed (scenario, solver, settings, step)
-    prev: dict[tuple[str, str, str, int], Previous] = {}
-    # opened instances and their references, for the hot chains
-    opened: dict[str, tuple[_Instance, reference_cache.CachedReference]] = {}
-    last_consolidation = time.monotonic()
-    consolidate_every = CONSOLIDATE_EVERY
+        return solve_on_cluster(config, to_open, chains, store, summary, started)
+    n_tasks = sum(len(c[1]) for c in chains.values())
     worker = Worker()
     # smoothing=0: the ETA from the average rate of the whole run; the solves differ
     # by orders of magnitude between families, so a recent-rate ETA misleads.
@@ -536,99 +492,27 @@ def run_solve(config: SolveConfig) -> RunSummary:
         smoothing=0,
         disable=None if config.progress else True,
     )
-    # the hot chains' instances, read once for the plan and the chains
-    hot_cache = InstanceCache()
-    hot_names = {r.name for _, chain_refs in chains.values() for r in chain_refs}
+    cache = InstanceCache()
+    last = [time.monotonic(), CONSOLIDATE_EVERY]
+
+    def emit(row: dict[str, Any]) -> None:
+        store.append(row)
+        summary.new_rows[row["status"]] += 1
+        bar.update(1)
+        if time.monotonic() - last[0] > last[1]:
+            t0 = time.monotonic()
+            store.consolidate()
+            last[0] = time.monotonic()
+            last[1] = max(CONSOLIDATE_EVERY, 20 * (last[0] - t0))
+
     try:
-        for r, todo in plan:
-            try:
-                inst, problem = _open(r, manifests, hot_cache if r.name in hot_names else None)
-            except InstanceError as exc:
-                summary.invalid.append((r.name, exc.reason))
-                logger.warning("skipped %s: %s", r.name, exc.reason)
-                bar.update(len(todo))
-                continue
-            ref = _reference(worker, inst, problem, out, config.reference_time_limit)
-            if not ref.accepted:
-                summary.reference_failures += 1
-            if chains:
-                opened[r.name] = (inst, ref)
-            # Cold rows first, so that warm rows of the next step can use them.
-            todo.sort(key=lambda w: (w[0].name, w[1], w[2] != "cold"))
-            for solver, level, start in todo:
-                chain = (_chain(inst.ref.scenario, inst.ref.name), solver.name, level)
-                initvals = None
-                options = solver.info.settings(LEVELS[level], config.time_limit)
-                if start == "warm":
-                    key_prev = (*chain, inst.ref.step - 1)
-                    previous = prev.get(key_prev, resume_x.get(key_prev))
-                    if previous is not None:
-                        initvals = previous[0]
-                        n_box = inst.n if (problem.lb is not None or problem.ub is not None) else 0
-                        options.update(
-                            dual_options(solver.name, *previous[1:], inst.n_eq, inst.n_ineq, n_box)
-                        )
-                task = SolveTask(
-                    path=str(inst.ref.path),
-                    solver=solver.spec,
-                    options=options,
-                    initvals=initvals,
-                    repeats=config.repeats,
-                    sparse=solver.info.sparse,
-                    time_limit=config.time_limit,
-                )
-                outcome = validity.check_outcome(worker.solve(task), problem)
-                metrics = kkt.kkt_metrics(
-                    problem, outcome.x, outcome.y, outcome.z, ref.x_ref, outcome.z_box
-                )
-                row = _make_row(
-                    inst,
-                    solver,
-                    level,
-                    start,
-                    outcome,
-                    metrics,
-                    ref,
-                    task,
-                    initvals is not None,
-                )
-                store.append(row)
-                summary.new_rows[outcome.status] += 1
-                if start == "cold" and outcome.found and outcome.x is not None:
-                    prev[(*chain, inst.ref.step)] = (outcome.x, outcome.y, outcome.z, outcome.z_box)
-                if outcome.status in ("error", "crashed", "timeout"):
-                    logger.info(
-                        "%s %s %s %s: %s (%s)",
-                        inst.ref.name,
-                        solver.name,
-                        level,
-                        start,
-                        outcome.status,
-                        outcome.error,
-                    )
-                bar.update(1)
-            if time.monotonic() - last_consolidation > consolidate_every:
-                t0 = time.monotonic()
-                store.consolidate()
-                last_consolidation = time.monotonic()
-                consolidate_every = max(CONSOLIDATE_EVERY, 20 * (last_consolidation - t0))
-            # solutions of older steps are no longer needed
-            for cache in (prev, resume_x):
-                here = _chain(inst.ref.scenario, inst.ref.name)
-                stale = [k for k in cache if k[0] == here and k[3] < inst.ref.step]
-                for key in stale:
-                    del cache[key]
-        run_hot_chains(
-            worker,
-            config,
-            store,
-            summary,
-            chains,
-            opened,
-            (resume_hot, stored_reopens),
-            bar,
-            hot_cache,
-        )
+        worker.ensure_started()
+        opened = open_instances(worker, config, to_open, cache, summary)
+        if chains:
+            noise.calibrate(worker, out, "solve", "before")
+        run_chains(worker, config, store, chains, opened, emit, cache)
+        if chains:
+            noise.calibrate(worker, out, "solve", "after")
     except KeyboardInterrupt:
         summary.interrupted = True
     finally:
@@ -637,6 +521,171 @@ def run_solve(config: SolveConfig) -> RunSummary:
         store.close()
     summary.seconds = time.perf_counter() - started
     return summary
+
+
+Opened = dict[str, tuple[_Instance, reference_cache.CachedReference]]
+
+
+def open_instances(
+    worker: Worker,
+    config: SolveConfig,
+    refs: list[discovery.InstanceRef],
+    cache: InstanceCache,
+    summary: RunSummary,
+) -> Opened:
+    """Read, validate and find the reference of each instance; invalid files are named."""
+    manifests: dict[Path, dict[str, str]] = {}
+    opened: Opened = {}
+    for r in refs:
+        try:
+            inst, problem = _open(r, manifests, cache, config.tau)
+        except InstanceError as exc:
+            summary.invalid.append((r.name, exc.reason))
+            logger.warning("skipped %s: %s", r.name, exc.reason)
+            continue
+        ref = _reference(worker, inst, problem, config.out, config.reference_time_limit)
+        if not ref.accepted:
+            summary.reference_failures += 1
+        opened[r.name] = (inst, ref)
+    return opened
+
+
+def run_chains(
+    worker: Worker,
+    config: SolveConfig,
+    store: ResultsStore,
+    chains: Chains,
+    opened: Opened,
+    emit: Callable[[dict[str, Any]], None],
+    cache: InstanceCache,
+) -> None:
+    """Every chain of the plan, in order, through one worker; each row to ``emit``.
+
+    A ``warm`` chain starts each step from the previous step's ``cold`` solution
+    by the same solver and level: from this run, else from the stored rows.
+    """
+    cold: dict[tuple[str, str, str, int], Previous] = {}
+    stored_cold = _initvals_from_store(store) if store.n_existing else {}
+    stored_hot = _initvals_from_store(store, "hot") if store.n_existing else {}
+    stored_paced = _initvals_from_store(store, "paced") if store.n_existing else {}
+    reopens = _reopens_from_store(store) if store.n_existing else {}
+    steps = chain_steps(opened)
+
+    for (chain, name, level, start), (solver, refs) in chains.items():
+        refs = [r for r in refs if r.name in opened]  # invalid files were skipped
+        if not refs:
+            continue
+
+        def keep(row: dict[str, Any], key: tuple[str, str, str] = (chain, name, level)) -> None:
+            emit(row)
+            if row["start"] == "cold" and row["found"] and row["x"] is not None:
+                cold[(*key, int(row["step"]))] = (row["x"], row["y"], row["z"], row["z_box"])
+
+        if start in ("cold", "warm"):
+            inits = None
+            if start == "warm":
+                inits = [
+                    _warm_init(solver, opened[r.name][0], cache, cold, stored_cold, chain, level)
+                    for r in refs
+                ]
+            run_chain_rows(worker, config, solver, level, start, refs, opened, keep, cache, inits)
+        else:
+            resume = (stored_hot if start == "hot" else stored_paced, reopens)
+            run_session_chain(
+                worker, config, solver, level, start, refs, opened, steps.get(chain, []),
+                resume, emit, cache,
+            )  # fmt: skip
+
+
+def _warm_init(
+    solver: SolverChoice,
+    inst: _Instance,
+    cache: InstanceCache,
+    cold: dict[tuple[str, str, str, int], Previous],
+    stored: dict[tuple[str, str, str, int], Previous],
+    chain: str,
+    level: str,
+) -> StepInit | None:
+    """A warm step's initial values: the previous step's cold solution, or None."""
+    key = (chain, solver.name, level, inst.ref.step - 1)
+    previous = cold.get(key, stored.get(key))
+    if previous is None:
+        return None
+    problem = cache.get(inst.ref.path)[0]
+    n_box = inst.n if (problem.lb is not None or problem.ub is not None) else 0
+    x, y, z, z_box = (_vector(v) for v in previous)
+    return x, dual_options(solver.name, y, z, z_box, inst.n_eq, inst.n_ineq, n_box)
+
+
+def _pace(config: SolveConfig, start: str, refs: list[_Instance]) -> list[float] | None:
+    if start != "paced":
+        return None
+    taus = [inst.tau for inst in refs]
+    if any(t is None for t in taus):
+        _bad_usage("--start paced needs a deadline τ: give --tau SECONDS for files without one")
+    return [float(t) for t in taus]  # type: ignore[arg-type]
+
+
+def run_chain_rows(
+    worker: Worker,
+    config: SolveConfig,
+    solver: SolverChoice,
+    level: str,
+    start: str,
+    refs: list[discovery.InstanceRef],
+    opened: Opened,
+    emit: Callable[[dict[str, Any]], None],
+    cache: InstanceCache,
+    inits: list[StepInit | None] | None = None,
+    warm: Previous | None = None,
+    reopens: int = 0,
+) -> int:
+    """The rows of one chain of ``refs`` (in step order): time it, then build each row.
+
+    Returns the chain's reopenings (``hot`` and ``paced``).
+    """
+    session = start in ("hot", "paced")
+    options = solver.info.settings(LEVELS[level], config.time_limit)
+    task = ChainTask(
+        paths=[str(r.path) for r in refs],
+        steps=[int(r.step) for r in refs],
+        solver=solver.spec,
+        options=options,
+        time_limit=config.time_limit,
+        start="hot" if session else start,
+        passes=config.repeats,
+        sparse=solver.info.sparse,
+        inits=inits,
+        pace=_pace(config, start, [opened[r.name][0] for r in refs]),
+        warm_mode=config.warm_mode,
+        warm=warm,
+        reopens=reopens,
+    )
+
+    def record(step: ChainStep) -> None:
+        r = refs[step.index]
+        inst, ref = opened[r.name]
+        extra = None
+        if session:
+            extra = {
+                "setup_time": step.setup,
+                "session_reopens": step.reopens,
+                "session_native": step.native,
+                "warm_mode": config.warm_mode,
+            }
+        problem = cache.get(r.path)[0]
+        row = make_row(
+            problem, inst, ref, solver.name, level, start, step.outcome,
+            config.time_limit, config.repeats, step.warm_started, extra,
+        )  # fmt: skip
+        emit(row)
+        if row["status"] in ("error", "crashed", "timeout"):
+            logger.info(
+                "%s %s %s %s: %s (%s)", r.name, solver.name, level, start, row["status"],
+                row["error"],
+            )  # fmt: skip
+
+    return run_chain(worker, task, record)
 
 
 def _runs(refs: list[discovery.InstanceRef], all_steps: list[int]) -> list[list[int]]:
@@ -651,9 +700,7 @@ def _runs(refs: list[discovery.InstanceRef], all_steps: list[int]) -> list[list[
     return runs
 
 
-def chain_steps(
-    opened: dict[str, tuple[_Instance, reference_cache.CachedReference]],
-) -> dict[str, list[int]]:
+def chain_steps(opened: Opened) -> dict[str, list[int]]:
     """Every step of each chain among ``opened``, sorted: stored steps included."""
     steps: dict[str, list[int]] = {}
     for inst, _ in opened.values():
@@ -661,54 +708,20 @@ def chain_steps(
     return {chain: sorted(values) for chain, values in steps.items()}
 
 
-def run_hot_chains(
-    worker: Worker,
-    config: SolveConfig,
-    store: ResultsStore,
-    summary: RunSummary,
-    chains: HotChains,
-    opened: dict[str, tuple[_Instance, reference_cache.CachedReference]],
-    resume: HotResume,
-    bar: Any,
-    cache: InstanceCache | None = None,
-) -> None:
-    """Every hot chain, in order; the chains share an instance ``cache`` (a new one if None)."""
-    cache = InstanceCache() if cache is None else cache
-    steps = chain_steps(opened)
-
-    def emit(row: dict[str, Any]) -> None:
-        store.append(row)
-        summary.new_rows[row["status"]] += 1
-        bar.update(1)
-
-    for (chain, _, level), (solver, chain_refs) in chains.items():
-        run_hot_chain(
-            worker,
-            config,
-            solver,
-            level,
-            chain_refs,
-            opened,
-            steps.get(chain, []),
-            resume,
-            emit,
-            cache,
-        )
-
-
-def run_hot_chain(
+def run_session_chain(
     worker: Worker,
     config: SolveConfig,
     solver: SolverChoice,
     level: str,
+    start: str,
     refs: list[discovery.InstanceRef],
-    opened: dict[str, tuple[_Instance, reference_cache.CachedReference]],
+    opened: Opened,
     all_steps: list[int],
     resume: HotResume,
     emit: Callable[[dict[str, Any]], None],
     cache: InstanceCache,
 ) -> None:
-    """The ``hot`` rows of one chain: each run of missing steps through one session.
+    """The ``hot`` (or ``paced``) rows of one chain: each run of missing steps, one session.
 
     ``all_steps`` are the chain's steps in this run, stored ones included: a run
     of missing steps ends where a stored step lies between two. A run starts at a
@@ -722,7 +735,6 @@ def run_hot_chain(
     if not refs:
         return
     chain = _chain(refs[0].scenario, refs[0].name)
-    options = solver.info.settings(LEVELS[level], config.time_limit)
     reopens = stored_reopens.get((chain, solver.name, level), 0)
     for n_run, run in enumerate(_runs(refs, all_steps)):
         run_refs = [refs[i] for i in run]
@@ -730,64 +742,10 @@ def run_hot_chain(
         if n_run or first != all_steps[0]:
             reopens += 1  # a resumed chain opens a fresh session
         warm = solutions.get((chain, solver.name, level, first - 1))
-        task = ChainTask(
-            paths=[str(r.path) for r in run_refs],
-            steps=[int(r.step) for r in run_refs],
-            solver=solver.spec,
-            options=options,
-            time_limit=config.time_limit,
-            warm_mode=config.warm_mode,
-            warm=warm,
-            reopens=reopens,
-        )
-
-        def record(step: ChainStep, run_refs: list[discovery.InstanceRef] = run_refs) -> None:
-            r = run_refs[step.index]
-            inst, ref = opened[r.name]
-            problem = cache.get(r.path)[0]
-            outcome = validity.check_outcome(step.outcome, problem)
-            metrics = kkt.kkt_metrics(
-                problem, outcome.x, outcome.y, outcome.z, ref.x_ref, outcome.z_box
-            )
-            row_task = SolveTask(
-                path=str(r.path),
-                solver=solver.spec,
-                options=options,
-                initvals=None,
-                repeats=1,
-                sparse=False,
-                time_limit=config.time_limit,
-            )
-            extra = {
-                "setup_time": step.setup,
-                "session_reopens": step.reopens,
-                "session_native": step.native,
-                "warm_mode": config.warm_mode,
-            }
-            row = _make_row(
-                inst,
-                solver,
-                level,
-                "hot",
-                outcome,
-                metrics,
-                ref,
-                row_task,
-                step.warm_started,
-                extra,
-            )
-            emit(row)
-            if outcome.status in ("error", "crashed", "timeout"):
-                logger.info(
-                    "%s %s %s hot: %s (%s)",
-                    r.name,
-                    solver.name,
-                    level,
-                    outcome.status,
-                    outcome.error,
-                )
-
-        reopens = run_chain(worker, task, record)
+        reopens = run_chain_rows(
+            worker, config, solver, level, start, run_refs, opened, emit, cache,
+            warm=warm, reopens=reopens,
+        )  # fmt: skip
 
 
 def _bad_usage(message: str) -> NoReturn:

@@ -1,11 +1,12 @@
 """Solves in a worker subprocess, so that a hang or a segfault is data.
 
 The parent (:class:`Worker`) sends one task at a time over a pipe to a child
-process started with the ``spawn`` method. The child loads the instance, then
-for each timed call sends a ``tick`` *before* calling the solver, so the
-parent can apply the time limit to each call separately. Runtimes are measured
-in the child with :func:`time.perf_counter` around the solver call only, so
-neither the pipe nor the loading is counted.
+process started with the ``spawn`` method. Every timed call runs through one
+protocol, :mod:`qpbench.bench.chains` (written out in ``reports/README.md``):
+the child loads the task's instances, times each solver call with
+:func:`time.perf_counter` around the call only, and streams finished steps back
+in batches without ever waiting on the parent. The time limit of each call is
+enforced through a watchdog in shared memory (:func:`arm`), not by messages.
 
 Outcomes (``SolveOutcome.status``):
 
@@ -71,14 +72,11 @@ class SolveTask:
     initvals
         Primal initial guess (warm start), or None (cold start).
     repeats
-        Number of timed calls after one untimed warm-up call.
+        Timed calls (passes), each on a fresh call; no untimed warm-up.
     sparse
         Convert P, G, A to CSC before the calls (not timed).
     time_limit
         Limit on each call, in s.
-    warm_up
-        Make the first call an untimed warm-up (False: every call is timed,
-        as qpbenchmark times its single call).
     """
 
     path: str
@@ -88,7 +86,6 @@ class SolveTask:
     repeats: int
     sparse: bool
     time_limit: float
-    warm_up: bool = True
 
 
 @dataclass
@@ -224,52 +221,12 @@ def _problem(state: dict[str, Any], path: str, sparse: bool) -> Any:
     return state["sparse"]
 
 
-def _child_solve(
-    conn: Connection,
-    task: SolveTask,
-    state: dict[str, Any],
-    functions: dict[str, Callable[..., Any]],
-) -> SolveOutcome:
-    from qpbench.solvers.settings import SOLVERS, custom_solver_info
-
-    name, target = split_spec(task.solver)
-    info = SOLVERS.get(name) if target is None else None
-    info = info or custom_solver_info(name)
-    problem = _problem(state, task.path, task.sparse)
-    solve = _resolve(task.solver, functions)
-    outcome = SolveOutcome(status="error")
-    for i in range(task.repeats + task.warm_up):
-        conn.send(("tick", i))
-        initvals = None if task.initvals is None else task.initvals.copy()
-        start = time.perf_counter()
-        solution = solve(problem, initvals=initvals, verbose=False, **task.options)
-        elapsed = time.perf_counter() - start
-        if i == 0 and task.warm_up:
-            if elapsed > task.time_limit:  # already a failure: do not repeat it
-                outcome.runtimes.append(elapsed)
-                break
-            continue  # warm-up call, not timed
-        outcome.runtimes.append(elapsed)
-        solver_time = info.solver_time(solution)
-        if solver_time is not None:
-            outcome.solver_times.append(solver_time)
-        outcome.iterations = info.iterations(solution)
-    outcome.found = bool(solution.found)
-    outcome.status = "solved" if outcome.found else "not_solved"
-    if max(outcome.runtimes, default=0.0) > task.time_limit:
-        outcome.status = "timeout"
-    outcome.x = _as_array(solution.x)
-    outcome.y = _as_array(solution.y)
-    outcome.z = _as_array(solution.z)
-    outcome.z_box = _as_array(getattr(solution, "z_box", None))
-    return outcome
-
-
-def _child_reference(conn: Connection, path: str, state: dict[str, Any]) -> dict[str, Any]:
+def _child_reference(payload: tuple[str, float], state: dict[str, Any], watchdog: Any) -> dict:
     from qpbench.solvers.reference import solve_reference
 
+    path, time_limit = payload
     problem = _problem(state, path, sparse=False)
-    conn.send(("tick", 0))
+    arm(watchdog, time_limit + GRACE, 0)
     ref = solve_reference(problem)
     sol = ref.solution
     return {
@@ -282,7 +239,19 @@ def _child_reference(conn: Connection, path: str, state: dict[str, Any]) -> dict
     }
 
 
-def _child_main(conn: Connection) -> None:
+def arm(watchdog: Any, seconds: float, index: int) -> None:
+    """Tell the parent that the child is busy with step ``index`` for at most ``seconds``.
+
+    The watchdog is shared memory, so arming it costs no system call and no wait:
+    the parent reads it while it polls the pipe, and kills the child once the
+    deadline has passed.
+    """
+    watchdog[1] = index
+    watchdog[2] = seconds
+    watchdog[0] = time.monotonic() + seconds
+
+
+def _child_main(conn: Connection, watchdog: Any) -> None:
     """Entry point of the worker process."""
     start_solver_child()  # dies with the parent, ignores SIGINT/SIGTERM, stdout to /dev/null
     warnings.simplefilter("ignore")
@@ -304,21 +273,26 @@ def _child_main(conn: Connection) -> None:
             return
         if kind == "stop":
             return
+        arm(watchdog, STARTUP_TIMEOUT, 0)  # loading the task's instances
         try:
-            if kind == "solve":
-                result: Any = _child_solve(conn, payload, state, functions)
-            elif kind == "reference":
-                result = _child_reference(conn, payload, state)
-            elif kind == "chain":
+            if kind == "chain":
                 from qpbench.bench.chains import child_chain
 
-                result = child_chain(conn, payload, functions)
+                result: Any = child_chain(conn, watchdog, payload, functions)
+            elif kind == "reference":
+                result = _child_reference(payload, state, watchdog)
+            elif kind == "calibrate":
+                from qpbench.bench.noise import child_calibrate
+
+                result = child_calibrate(watchdog, payload)
             else:
                 raise ValueError(f"unknown task kind {kind!r}")
         except Exception as exc:
             tail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+            watchdog[0] = 0.0
             conn.send(("error", tail))
             continue
+        watchdog[0] = 0.0
         conn.send(("result", result))
 
 
@@ -326,11 +300,20 @@ def _child_main(conn: Connection) -> None:
 
 
 class WorkerDiedError(Exception):
-    """The child process died or hung during a task."""
+    """The child process died or hung during a task.
 
-    def __init__(self, status: str, message: str) -> None:
+    Attributes
+    ----------
+    status
+        ``crashed`` or ``timeout``.
+    index
+        The step of the task the child was busy with (from the watchdog).
+    """
+
+    def __init__(self, status: str, message: str, index: int = 0) -> None:
         self.status = status
         self.message = message
+        self.index = index
         super().__init__(message)
 
 
@@ -338,16 +321,26 @@ class TaskError(Exception):
     """The task raised inside the child (the child is still alive)."""
 
 
+#: Longest sleep of the parent between two looks at the watchdog [s].
+POLL = 0.1
+
+
 class Worker:
     """A restartable solver subprocess.
 
     Use as a context manager, or call :meth:`close`.
+
+    The parent never talks to the child while it times: a task goes out, the
+    child streams its finished steps back in batches without waiting for an
+    answer, and the parent enforces each call's time limit through a watchdog in
+    shared memory (``[deadline, step, seconds]``, set by :func:`arm`).
     """
 
     def __init__(self) -> None:
         self._ctx = mp.get_context("spawn")
         self._proc: Any = None
         self._conn: Connection | None = None
+        self._watchdog: Any = None
         self.available: list[str] = []
         self.restarts = 0
 
@@ -358,14 +351,25 @@ class Worker:
         self.close()
 
     def _start(self) -> None:
+        from qpbench.errors import RunError
+
         parent_conn, child_conn = self._ctx.Pipe()
-        proc = self._ctx.Process(target=_child_main, args=(child_conn,), daemon=True)
-        proc.start()
+        self._watchdog = self._ctx.RawArray("d", 3)
+        proc = self._ctx.Process(target=_child_main, args=(child_conn, self._watchdog), daemon=True)
+        try:
+            proc.start()
+        except Exception as exc:  # e.g. a script without a __main__ guard under spawn
+            raise RunError(f"the solver worker cannot start: {type(exc).__name__}: {exc}") from None
         child_conn.close()
         self._proc, self._conn = proc, parent_conn
-        kind, payload = self._receive(STARTUP_TIMEOUT, "starting the worker")
+        try:
+            kind, payload = self._wait_message(time.monotonic() + STARTUP_TIMEOUT, "starting")
+        except WorkerDiedError as exc:
+            self._kill()
+            raise RunError(f"the solver worker cannot start: {exc.message}") from None
         if kind != "ready":
-            raise WorkerDiedError("crashed", f"worker sent {kind!r} instead of 'ready'")
+            self._kill()
+            raise RunError(f"the solver worker cannot start: it sent {kind!r}, not 'ready'")
         self.available = payload
 
     def _kill(self) -> None:
@@ -392,7 +396,13 @@ class Worker:
             proc.kill()
 
     def ensure_started(self) -> list[str]:
-        """Start the child if needed; return the solvers installed in it."""
+        """Start the child if needed; return the solvers installed in it.
+
+        Raises
+        ------
+        RunError
+            If the child cannot start (an error of the run, not a row).
+        """
         if self._proc is None or not self._proc.is_alive():
             if self._proc is not None:
                 self._kill()
@@ -400,43 +410,55 @@ class Worker:
             self._start()
         return self.available
 
-    def _receive(self, timeout: float, what: str) -> tuple[str, Any]:
+    def _died(self, what: str) -> WorkerDiedError:
+        assert self._proc is not None
+        index = int(self._watchdog[1]) if self._watchdog is not None else 0
+        self._proc.join(timeout=5)
+        code = self._proc.exitcode
+        self._kill()
+        if code is not None and code < 0:
+            reason = f"killed by signal {signal.Signals(-code).name}"
+        else:
+            reason = f"exit code {code}"
+        return WorkerDiedError("crashed", f"worker died while {what} ({reason})", index)
+
+    def _wait_message(self, fallback: float, what: str) -> tuple[str, Any]:
+        """The child's next message; the watchdog's deadline (else ``fallback``) binds."""
         assert self._conn is not None and self._proc is not None
-        if not self._conn.poll(timeout):
-            self._kill()
-            raise WorkerDiedError("timeout", f"no answer within {timeout:.3g} s while {what}")
-        try:
-            return self._conn.recv()
-        except (EOFError, OSError):
-            self._proc.join(timeout=5)
-            code = self._proc.exitcode
-            self._kill()
-            if code is not None and code < 0:
-                reason = f"killed by signal {signal.Signals(-code).name}"
-            else:
-                reason = f"exit code {code}"
-            raise WorkerDiedError("crashed", f"worker died while {what} ({reason})") from None
+        while True:
+            now = time.monotonic()
+            armed = self._watchdog[0]
+            deadline = armed if armed > 0 else fallback
+            if now > deadline:
+                index = int(self._watchdog[1])
+                seconds = self._watchdog[2] if armed > 0 else STARTUP_TIMEOUT
+                self._kill()
+                message = f"no answer within {seconds:.3g} s while {what}"
+                raise WorkerDiedError("timeout", message, index)
+            if self._conn.poll(min(POLL, max(deadline - now, 0.0) + 1e-3)):
+                try:
+                    return self._conn.recv()
+                except (EOFError, OSError):
+                    raise self._died(what) from None
+            if not self._proc.is_alive() and not self._conn.poll(0):
+                raise self._died(what)
 
     def _run(
         self,
         kind: str,
         payload: Any,
-        time_limit: float,
         what: str,
-        on_step: Callable[[Any], None] | None = None,
+        on_steps: Callable[[list[Any]], None] | None = None,
     ) -> Any:
         self.ensure_started()
         assert self._conn is not None
+        self._watchdog[0] = 0.0
         self._conn.send((kind, payload))
-        timeout = STARTUP_TIMEOUT  # until the first tick: loading the instance
+        fallback = time.monotonic() + STARTUP_TIMEOUT  # until the child arms the watchdog
         while True:
-            tag, value = self._receive(timeout, what)
-            if tag == "tick":
-                timeout = time_limit + GRACE
-            elif tag == "step" and on_step is not None:
-                on_step(value)
-                self._conn.send(("next", None))  # the child waits: no overlap with its solves
-                timeout = STARTUP_TIMEOUT  # loading the next instance
+            tag, value = self._wait_message(fallback, what)
+            if tag == "steps" and on_steps is not None:
+                on_steps(value)
             elif tag == "error":
                 raise TaskError(value)
             elif tag == "result":
@@ -444,35 +466,26 @@ class Worker:
             else:
                 raise WorkerDiedError("crashed", f"unexpected message {tag!r}")
 
-    def solve(self, task: SolveTask) -> SolveOutcome:
-        """Run a task; failures come back as outcomes, never as exceptions."""
-        try:
-            return self._run("solve", task, task.time_limit, f"solving with {task.solver}")
-        except WorkerDiedError as exc:
-            return SolveOutcome(status=exc.status, error=exc.message)
-        except TaskError as exc:
-            return SolveOutcome(status="error", error=str(exc))
-
-    def run_streaming(
-        self,
-        kind: str,
-        payload: Any,
-        time_limit: float,
-        what: str,
-        on_step: Callable[[Any], None],
-    ) -> Any:
-        """Run a task whose child sends a ``step`` message after each timed call.
-
-        Each ``tick`` starts a ``time_limit`` window; ``on_step`` gets each step's
-        payload as it arrives (see :mod:`qpbench.bench.chains`).
+    def run_chain_task(self, task: Any, on_steps: Callable[[list[Any]], None]) -> Any:
+        """Run a :class:`~qpbench.bench.chains.ChainTask`; ``on_steps`` gets its batches.
 
         Raises
         ------
         WorkerDiedError, TaskError
             If the child died, hung or the task raised; the steps reported
-            before that have been passed to ``on_step``.
+            before that have been passed to ``on_steps``.
         """
-        return self._run(kind, payload, time_limit, what, on_step=on_step)
+        return self._run("chain", task, f"running a {task.solver} chain", on_steps)
+
+    def calibrate(self, calls: int) -> list[float]:
+        """Times of ``calls`` runs of the noise-floor workload (:mod:`qpbench.bench.noise`) [s]."""
+        return self._run("calibrate", calls, "timing the noise-floor workload")
+
+    def solve(self, task: SolveTask) -> SolveOutcome:
+        """Run one task as a chain of one step; failures come back as outcomes."""
+        from qpbench.bench.chains import solve_one
+
+        return solve_one(self, task)
 
     def reference(self, path: str, time_limit: float) -> dict[str, Any]:
         """Compute a reference solution with :func:`qpbench.solvers.reference.solve_reference`.
@@ -482,4 +495,4 @@ class Worker:
         WorkerDiedError, TaskError
             If the reference solve crashed, hung or raised.
         """
-        return self._run("reference", path, time_limit, "computing a reference")
+        return self._run("reference", (path, time_limit), "computing a reference")

@@ -76,7 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except QPBenchError as exc:
         print(f"qpbench: error: {one_line(str(exc), 2000)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return exc.exit_status
     except OSError as exc:  # unwritable output folder, full disk, ...
         where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
         print(f"qpbench: error: {one_line(f'{exc.strerror or exc}{where}', 2000)}", file=sys.stderr)

@@ -61,7 +61,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="START",
         help=(
             f"start modes among {' '.join(STARTS)} (default: {' '.join(DEFAULT_STARTS)}); "
-            "hot runs each scenario's steps in order through one solver session"
+            "hot runs each scenario's steps in order through one solver session, "
+            "paced does the same with each step started at the next tick of its deadline τ"
         ),
     )
     p.add_argument(
@@ -76,7 +77,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=positive_int,
         default=DEFAULT_REPEATS,
         metavar="R",
-        help=f"timed calls after one warm-up; runtime is their median (default {DEFAULT_REPEATS})",
+        help="passes over each chain of steps, no warm-up; a row's runtime is the median "
+        f"of its step over the passes (default {DEFAULT_REPEATS})",
+    )
+    p.add_argument(
+        "--tau",
+        type=positive_seconds,
+        metavar="SECONDS",
+        help="deadline τ of the steps whose files carry none (your own QPs), in s; "
+        "without any τ the deadline columns say n/a",
     )
     add_results_options(p)
     add_time_limit_option(p, DEFAULT_TIME_LIMIT, "solver call")
@@ -123,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         formulations=tuple(args.formulations),
         warm_mode=args.warm_mode,
+        tau=args.tau,
     )
     config.validate()  # before a cluster is started
     with cluster_session(args, "solve") as address:

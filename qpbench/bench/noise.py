@@ -1,0 +1,132 @@
+"""The noise floor of a run: a fixed workload timed under the timing protocol.
+
+Before and after each timed stage (the chains of ``qpbench solve``, the problems
+of ``qpbench beyond``), the worker process that runs the solvers times
+:data:`CALLS` back-to-back calls of one fixed workload: a dense Cholesky
+factorization of an 84×84 positive definite matrix plus a 588×84 matrix-vector
+product, the arithmetic of one Newton step of the RNN at experiment size. Its
+times depend only on the machine and its load, not on any solver, so their
+spread is the run's noise floor: the report's header gives the median and p99
+and flags a stage whose p99/median is above :data:`NOISY_RATIO`.
+
+Each calibration is one JSON line of ``RESULTS/noise.jsonl``: ``stage``,
+``when`` (``before``/``after``), ``calls``, ``median``, ``p99``, ``min``,
+``max`` [s], ``cpus`` (cores seen by the process), ``side_by_side`` (timed
+solver processes running at once on the host) and ``at`` (UTC, ISO 8601).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+NOISE_FILE = "noise.jsonl"
+#: Calls of the workload per calibration.
+CALLS = 400
+#: Sizes of the workload: the experiment's QP (10) (variables, inequalities).
+N_VARIABLES, N_ROWS = 84, 588
+#: A stage whose workload p99/median is above this is flagged as noisy.
+NOISY_RATIO = 2.0
+
+
+def _workload_data() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((N_VARIABLES, N_VARIABLES))
+    p = a @ a.T + N_VARIABLES * np.eye(N_VARIABLES)
+    g = rng.standard_normal((N_ROWS, N_VARIABLES))
+    return p, g, rng.standard_normal(N_VARIABLES)
+
+
+def time_workload(calls: int, watchdog: Any = None) -> list[float]:
+    """Times of ``calls`` back-to-back runs of the workload [s]."""
+    from qpbench.bench.worker import arm
+
+    p, g, x = _workload_data()
+    times = []
+    for i in range(calls):
+        if watchdog is not None:
+            arm(watchdog, 10.0, i)
+        start = time.perf_counter()
+        np.linalg.cholesky(p)
+        g @ x
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def child_calibrate(watchdog: Any, calls: int) -> list[float]:
+    """The worker process's side of :meth:`~qpbench.bench.worker.Worker.calibrate`."""
+    return time_workload(calls, watchdog)
+
+
+def summarize(times: list[float]) -> dict[str, float]:
+    """``median``, ``p99``, ``min``, ``max`` of ``times`` [s]."""
+    arr = np.asarray(times, dtype=float)
+    return {
+        "median": float(np.median(arr)),
+        "p99": float(np.percentile(arr, 99)),
+        "min": float(arr.min()),
+        "max": float(arr.max()),
+    }
+
+
+def record(out: Path | str, stage: str, when: str, times: list[float], side_by_side: int) -> dict:
+    """Append one calibration to ``out/noise.jsonl``; return it."""
+    entry: dict[str, Any] = {
+        "stage": stage,
+        "when": when,
+        "calls": len(times),
+        **summarize(times),
+        "cpus": os.cpu_count(),
+        "side_by_side": side_by_side,
+        "at": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+    path = Path(out) / NOISE_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a", encoding="utf-8") as f:
+        f.write(json.dumps(entry) + "\n")
+    return entry
+
+
+def calibrate(worker: Any, out: Path | str, stage: str, when: str, side_by_side: int = 1) -> dict:
+    """Time the workload in ``worker``'s process and record it (see module docstring)."""
+    entry = record(out, stage, when, worker.calibrate(CALLS), side_by_side)
+    logger.info(
+        "noise floor %s %s: median %.1f us, p99 %.1f us",
+        stage,
+        when,
+        1e6 * entry["median"],
+        1e6 * entry["p99"],
+    )
+    return entry
+
+
+def read_noise(out: Path | str) -> list[dict[str, Any]]:
+    """The calibrations recorded in ``out`` (unreadable lines skipped)."""
+    path = Path(out) / NOISE_FILE
+    if not path.is_file():
+        return []
+    entries = []
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+        try:
+            entry = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(entry, dict) and all(
+            isinstance(entry.get(k), int | float) for k in ("median", "p99")
+        ):
+            entries.append(entry)
+    return entries
+
+
+def is_noisy(entry: dict[str, Any]) -> bool:
+    """Whether a calibration's p99/median is above :data:`NOISY_RATIO`."""
+    return float(entry["p99"]) > NOISY_RATIO * float(entry["median"])
