@@ -61,7 +61,13 @@ def native_text(value: bool | None) -> str:
 
 
 def _misses(rows: pd.DataFrame) -> pd.Series:
-    """Deadline miss per row: the stored flag, else runtime > τ (no runtime: a miss)."""
+    """Deadline miss per row: the stored flag, else runtime > τ (no runtime: a miss).
+
+    A row without τ has no deadline: NaN (shown n/a), never a miss.
+    """
+    tau_known = rows["tau"].notna() if "tau" in rows else pd.Series(False, rows.index)
+    if not tau_known.any():
+        return pd.Series(np.nan, rows.index)
     if "deadline_miss" in rows and rows["deadline_miss"].notna().all():
         return rows["deadline_miss"].astype(bool)
     runtime = rows["runtime"].astype(float)
@@ -104,16 +110,17 @@ def start_comparison(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def deadline_stats(df: pd.DataFrame) -> pd.DataFrame:
-    """Per (family, solver, settings), the ``hot`` steps against the deadline τ.
+def deadline_stats(df: pd.DataFrame, start: str = "hot") -> pd.DataFrame:
+    """Per (family, solver, settings), the ``start`` steps against the deadline τ.
 
-    Columns: ``steps``, ``tau`` [s], ``misses`` (count), ``miss_share``
-    [fraction], ``worst`` [s] (largest step time; the time limit for a step
-    without an answer), ``worst_step``, ``success`` [fraction], ``p99`` [s].
-    All hot rows count, with or without an accepted reference: a loop has to
-    answer at every step.
+    Columns: ``steps``, ``tau`` [s], ``misses`` (count; NaN without τ),
+    ``miss_share`` [fraction; NaN without τ], ``worst`` [s] (largest step time;
+    the time limit for a step without an answer), ``worst_step``,
+    ``worst_min``, ``worst_max`` [s] (that step's fastest and slowest pass),
+    ``success`` [fraction], ``p99`` [s]. All rows count, with or without an
+    accepted reference: a loop has to answer at every step.
     """
-    hot = df[df["start"] == "hot"]
+    hot = df[df["start"] == start]
     out = []
     for (family, solver, level), rows in hot.groupby(["scenario", "solver", "settings"]):
         misses = _misses(rows)
@@ -129,16 +136,36 @@ def deadline_stats(df: pd.DataFrame) -> pd.DataFrame:
                 "settings": level,
                 "steps": len(rows),
                 "tau": float(tau.iloc[0]) if len(tau) else math.nan,
-                "misses": int(misses.sum()),
-                "miss_share": float(misses.mean()),
+                "misses": float(misses.sum()) if misses.notna().any() else math.nan,
+                "miss_share": float(misses.mean()) if misses.notna().any() else math.nan,
                 "worst": float(t.iloc[worst]) if t.notna().any() else math.nan,
                 "worst_step": int(rows["step"].iloc[worst]),
+                "worst_min": _at(rows, "runtime_min", worst),
+                "worst_max": _at(rows, "runtime_max", worst),
                 "success": float(rows["success"].fillna(False).astype(bool).mean()),
                 "p99": float(np.nanpercentile(t, 99)) if t.notna().any() else math.nan,
                 "native": _native(rows),
             }
         )
     return pd.DataFrame(out)
+
+
+def _at(rows: pd.DataFrame, column: str, i: int) -> float:
+    if column not in rows:
+        return math.nan
+    value = rows[column].iloc[i]
+    return math.nan if value is None or pd.isna(value) else float(value)
+
+
+def _suffixed(stats: pd.DataFrame, suffix: str) -> pd.DataFrame:
+    return stats.assign(settings=stats["settings"] + suffix)
+
+
+def _misses_text(share: float, misses: float, steps: int) -> str:
+    """``"1.5 (3/200)"``, or ``n/a (no τ)`` for steps without a deadline."""
+    if math.isnan(share):
+        return "n/a (no τ)"
+    return f"{_pct(share)} ({int(misses)}/{steps})"
 
 
 def mpc_best(df: pd.DataFrame, level: str = HEADLINE_LEVEL) -> pd.DataFrame:
@@ -183,10 +210,15 @@ def mpc_lines(df: pd.DataFrame) -> list[str]:
             lines.append(f"{head}: no solver reached {100 * MIN_SUCCESS:.0f}% success hot.")
             continue
         best = rows.iloc[0]
+        misses = (
+            f"deadline misses {_pct(best.miss_share)}% of {best.steps} steps "
+            f"(τ = {_ms(best.tau)} ms)"
+            if not math.isnan(best.miss_share)
+            else f"deadline misses n/a ({best.steps} steps, no τ: give `--tau`)"
+        )
         text = (
             f"{head}: **{best.solver}** (hot, {native_text(best.native)} session): "
-            f"deadline misses {_pct(best.miss_share)}% of {best.steps} steps "
-            f"(τ = {_ms(best.tau)} ms), worst step {_ms(best.worst)} ms, "
+            f"{misses}, worst step {_ms(best.worst)} ms, "
             f"success {_pct(best.success)}%"
         )
         if len(rows) > 1:
@@ -234,8 +266,11 @@ def _deadline_table(rows: pd.DataFrame, levels: list[str]) -> pd.DataFrame:
         cell = shown.setdefault(str(r.solver), {"session": native_text(r.native)})
         if r.settings not in levels:
             continue
-        cell[f"{r.settings}: misses [%]"] = f"{_pct(r.miss_share)} ({r.misses}/{r.steps})"
-        cell[f"{r.settings}: worst [ms] (step)"] = f"{_ms(r.worst)} ({r.worst_step})"
+        cell[f"{r.settings}: misses [%]"] = _misses_text(r.miss_share, r.misses, r.steps)
+        spread = ""
+        if not math.isnan(r.worst_min) and r.worst_max > r.worst_min:
+            spread = f", passes {_ms(r.worst_min)}–{_ms(r.worst_max)}"
+        cell[f"{r.settings}: worst [ms] (step)"] = f"{_ms(r.worst)} ({r.worst_step}{spread})"
     table = pd.DataFrame.from_dict(shown, orient="index")
     cols = ["session"] + [c for lv in levels for c in table.columns if c.startswith(f"{lv}:")]
     return table.reindex(columns=cols).fillna("—").sort_index()
@@ -262,9 +297,10 @@ def section_mpc(df: pd.DataFrame) -> str:
         "takes them); `hot`: each scenario's steps in order through one persistent solver "
         "session (native workspace updated with the new data, or a call per step where "
         "the solver has none), warm-started from the session's previous solution "
-        f"({_warm_modes(df)}). Cold and warm times are medians of repeated calls on "
-        "the same data; a hot time is one update + solve, as a loop pays it. Failures "
-        "count at the time limit. Instances with an accepted reference only.\n",
+        f"({_warm_modes(df)}). Every start is timed the same way: one call per step, in "
+        "step order, no warm-up call; with R passes a step's time is its median over the "
+        "passes (a hot time is one update + solve, as a loop pays it). Failures count at "
+        "the time limit. Instances with an accepted reference only.\n",
     ]
     if "start" not in df or not (df["start"] == "hot").any():
         parts.append("No `hot` rows in the results: run `qpbench solve --start cold warm hot`.\n")
@@ -299,6 +335,27 @@ def section_mpc(df: pd.DataFrame) -> str:
                 markdown_table(
                     _deadline_table(rows, _levels(rows)),
                     f"`{family}` ({tau_text}): deadline misses",
+                )
+            )
+    paced = deadline_stats(df, "paced")
+    if not paced.empty:
+        parts.append(
+            "### Paced beside back to back (hot)\n\n"
+            "`paced` rows are hot chains whose steps start at the τ ticks, the process "
+            "sleeping in between as a real-time loop does, so the wake-up cost is in; "
+            "`hot` rows run the same steps back to back.\n"
+        )
+        for family in sorted(paced["scenario"].unique()):
+            both = pd.concat(
+                [
+                    _suffixed(stats[stats["scenario"] == family], " hot"),
+                    _suffixed(paced[paced["scenario"] == family], " paced"),
+                ]
+            )
+            parts.append(
+                markdown_table(
+                    _deadline_table(both, sorted(set(both["settings"]))),
+                    f"`{family}`: back to back (hot) and paced",
                 )
             )
     return "\n".join(parts)
