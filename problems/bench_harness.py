@@ -33,9 +33,8 @@ import time
 import warnings
 from pathlib import Path
 
-import numpy as np
-import qpsolvers
-
+# qpbench is imported before numpy: it makes BLAS single-threaded, as in the
+# worker processes (numpy fixes its thread count when it is first imported)
 from qpbench.bench.results import load_results
 from qpbench.bench.runner import SolveConfig, run_solve
 from qpbench.bench.sessions import load_window
@@ -47,6 +46,9 @@ from qpbench.solvers.settings import DEFAULT_SOLVERS, LEVELS, SOLVERS
 
 def plain_loop(window, solver: str, level: str, passes: int) -> dict[str, float]:
     """Median over steps of each step's median over ``passes`` [s], cold and hot."""
+    import numpy as np
+    import qpsolvers
+
     info = SOLVERS[solver]
     settings = info.settings(LEVELS[level], 10.0)
     cold_problems = window.problems

@@ -13,9 +13,12 @@ explicitly (bit 1: active, bit 2: at the lower bound). There is no primal
 or dual iterate to pass on ``update``. So:
 
 - without a warm start, the previous working set is kept;
-- with one, the working set is the rows whose (shifted) multiplier is nonzero:
-  ``z > 0`` and ``z_box > 0`` active at the upper bound, ``z_box < 0`` at the
-  lower one. With an unshifted warm start this is the previous working set.
+- with one that is the previous solve's own result (the unshifted warm start),
+  the working set DAQP kept is that warm start, and nothing is passed (as
+  DAQP's documentation does for a sequence of QPs);
+- with another one, the working set is the rows whose (shifted) multiplier is
+  nonzero: ``z > 0`` and ``z_box > 0`` active at the upper bound, ``z_box < 0``
+  at the lower one.
 """
 
 from __future__ import annotations
@@ -105,12 +108,23 @@ class DAQPSession(BaseSession):
             sense[ms : ms + s.n_ineq][z0 > 0] = _ACTIVE
         return sense
 
+    def _is_last_result(self, warm: WarmStart) -> bool:
+        """Whether ``warm``'s multipliers are the last solve's (its working set is kept)."""
+        _, _, z0, zb0 = warm_parts(warm, self.shape)
+        last = getattr(self, "_last_duals", None)
+        if last is None:
+            return False
+        return all(
+            (a is None and (b is None or not b.size)) or (a is not None and np.array_equal(a, b))
+            for a, b in zip((z0, zb0), last, strict=True)
+        )
+
     def _solve(self, problem: Problem, warm: WarmStart | None) -> Solution:
-        if warm is not None:
+        # the last result's working set is the one DAQP kept: nothing to pass
+        if warm is not None and not self._is_last_result(warm):
             sense = self._working_set(warm)
             if sense is not None:
                 self._model.update(sense=sense)
-                self._sense = sense
         x, obj, exitflag, info = self._model.solve()
         s = self.shape
         ms = s.n if s.box else 0
@@ -123,6 +137,7 @@ class DAQPSession(BaseSession):
             solution.z_box = lam[:ms]
             solution.z = lam[ms : ms + s.n_ineq]
             solution.y = lam[ms + s.n_ineq :]
+        self._last_duals = (solution.z, solution.z_box) if solution.found else None
         solution.extras = {
             "status": int(exitflag),
             "iterations": info.get("iterations"),

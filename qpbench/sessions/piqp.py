@@ -8,7 +8,10 @@ qpsolvers' PIQP interface.
 
 PIQP is an interior-point method without an initial-guess option: the session
 saves the setup (allocation, symbolic work) but every solve starts from PIQP's
-own initial point; a warm start is accepted and not used.
+own initial point; a warm start is accepted and not used. As PIQP's
+documentation recommends for a sequence of QPs, an update keeps the
+preconditioner of the setup (``preconditioner_reuse_on_update``, where the
+installed PIQP has it) unless the settings say otherwise.
 """
 
 from __future__ import annotations
@@ -52,7 +55,10 @@ class PIQPSession(BaseSession):
 
         self._piqp = piqp
         self._solver = piqp.DenseSolver()
-        for key, value in {"verbose": False, **self.settings}.items():
+        defaults: dict[str, object] = {"verbose": False}
+        if hasattr(self._solver.settings, "preconditioner_reuse_on_update"):
+            defaults["preconditioner_reuse_on_update"] = True
+        for key, value in {**defaults, **self.settings}.items():
             setattr(self._solver.settings, key, value)
         d = self._data(problem)
         self._solver.setup(

@@ -11,11 +11,14 @@ vector ``z`` has ``n_in + n`` entries, the rows of C first, then the box; each
 is ``z_upper - z_lower`` (positive at an upper bound, negative at a lower one),
 which is qpsolvers' sign for ``z`` and ``z_box``.
 
-Initial guess: with a warm start, ``InitialGuess.WARM_START`` and
-``solve(x, y, z)`` (missing parts are None); without one,
-``WARM_START_WITH_PREVIOUS_RESULT`` after the first solve (the workspace's own
-last iterate), and proxsuite's default (``EQUALITY_CONSTRAINED_INITIAL_GUESS``,
-as in a cold qpsolvers call) at the first.
+Initial guess, as proxsuite recommends for a sequence of QPs:
+``WARM_START_WITH_PREVIOUS_RESULT`` when the warm start is the workspace's own
+last result (the unshifted warm start, or none after the first solve): the
+workspace then also keeps its proximal parameters, and a mid-path experiment
+step takes about 4 iterations instead of 12 with the same point passed in;
+``InitialGuess.WARM_START`` and ``solve(x, y, z)`` for any other warm start
+(the shifted one); proxsuite's default (``EQUALITY_CONSTRAINED_INITIAL_GUESS``,
+as in a cold qpsolvers call) at the first solve without one.
 
 ``update`` keeps the preconditioner of the first problem
 (``update_preconditioner=False``, proxsuite's default): computing it is part
@@ -74,8 +77,17 @@ class ProxQPSession(BaseSession):
         self._qp.init(**data)
         self._C = data["C"]
         self._solved_once = False
+        self._last: tuple | None = None
 
     def _update(self, problem: Problem) -> None:
+        # proxsuite's update() acts on the initial guess set at that moment: with
+        # WARM_START_WITH_PREVIOUS_RESULT it keeps the last result and the proximal
+        # parameters (6-8 iterations per mid-path experiment step at `high`); with
+        # any other guess it resets them (10), whatever is set before solve().
+        if self._solved_once:
+            self._qp.settings.initial_guess = (
+                self._proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            )
         data = self._data(problem)
         if not self.shape.box:
             data.pop("l_box")
@@ -86,10 +98,23 @@ class ProxQPSession(BaseSession):
             self._C = data["C"]
         self._qp.update(**data)
 
+    def _is_last_result(self, x0: np.ndarray, y0: object, z0: object, zb0: object) -> bool:
+        """Whether the warm start is exactly the workspace's last result."""
+        last = self._last
+        if not self._solved_once or last is None:
+            return False
+        return all(
+            a is None or (b is not None and np.array_equal(a, b))
+            for a, b in zip((x0, y0, z0, zb0), last, strict=True)
+        )
+
     def _solve(self, problem: Problem, warm: WarmStart | None) -> Solution:
         guess = self._proxqp.InitialGuess
         x0, y0, z0, zb0 = warm_parts(warm, self.shape)
-        if x0 is not None:
+        if x0 is not None and self._is_last_result(x0, y0, z0, zb0):
+            self._qp.settings.initial_guess = guess.WARM_START_WITH_PREVIOUS_RESULT
+            self._qp.solve()
+        elif x0 is not None:
             z = z0
             if self.shape.box and z0 is not None:
                 z = np.concatenate([z0, zb0 if zb0 is not None else np.zeros(self.shape.n)])
@@ -112,6 +137,7 @@ class ProxQPSession(BaseSession):
         if z is not None:
             solution.z = z[:m]
             solution.z_box = z[m:] if self.shape.box else np.empty(0)
+        self._last = (solution.x, solution.y, solution.z, solution.z_box)
         info = SimpleNamespace(**{k: getattr(res.info, k, None) for k in _INFO})
         solution.extras = {"info": info, "status": str(info.status)}
         return solution
