@@ -83,6 +83,9 @@ class Plan:
     hot_levels: tuple[str, ...] = ("high",)
     #: The dense Maros-Meszaros benchmark (``qpbench beyond``) run here, or None.
     beyond: BeyondPlan | None = None
+    #: Steps of the ``paced`` rows (hot chains started at the τ ticks), per scenario,
+    #: shown beside the back-to-back hot rows; only these scenarios run paced.
+    paced_windows: tuple[tuple[str, int, int], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -143,6 +146,7 @@ FULL = Plan(
     loop_time_limit=900.0,
     windows=(("fig1", 400, 459), ("fig8", 195, 254), ("experiment", 5000, 5059)),
     beyond=BEYOND_CHEAP,
+    paced_windows=(("experiment", 5000, 5199),),
 )
 
 QUICK = Plan(
@@ -288,6 +292,21 @@ def run_all(config: AllConfig) -> int:
         )
         say("  hot: " + hot.line())
         solved = hot if hot.exit_status else solved
+        paced_names = {name for name, _, _ in plan.paced_windows}
+        paced_dirs = tuple(f for f in folders if f.name in paced_names)
+        if paced_dirs and hot.exit_status != EXIT_INTERRUPTED:
+            # the same chains started at the τ ticks, as a real-time loop runs them
+            paced = runner.run_solve(
+                runner.SolveConfig(
+                    **{**common, "dirs": paced_dirs},
+                    starts=("paced",),
+                    repeats=1,
+                    settings=plan.hot_levels,
+                    windows=plan.paced_windows,
+                )
+            )
+            say("  paced: " + paced.line())
+            solved = paced if paced.exit_status else solved
     code = solved.exit_status
     if code == EXIT_INTERRUPTED:
         return code

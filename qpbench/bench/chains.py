@@ -44,6 +44,7 @@ from __future__ import annotations
 import logging
 import time
 import traceback
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from multiprocessing.connection import Connection
@@ -220,6 +221,12 @@ def _to_csc(problem: qpsolvers.Problem) -> qpsolvers.Problem:
     )
 
 
+#: CSC copies of dense instances for the solvers that take sparse matrices, kept
+#: (least recently used out) so that each pass of a chain does not convert again.
+_CSC_CACHE: OrderedDict[str, qpsolvers.Problem] = OrderedDict()
+CSC_CACHE_SIZE = 4096
+
+
 def _load(path: str, sparse: bool) -> tuple[qpsolvers.Problem, dict[str, Any]]:
     """The instance at ``path`` (an instance file or a Maros-Meszaros ``.mat``)."""
     import scipy.sparse as spa
@@ -232,7 +239,14 @@ def _load(path: str, sparse: bool) -> tuple[qpsolvers.Problem, dict[str, Any]]:
     else:
         problem, meta, _ = _CHILD_CACHE.get(Path(path))
     if sparse and not spa.issparse(problem.P):
-        problem = _to_csc(problem)
+        hit = _CSC_CACHE.get(path)
+        if hit is None:
+            hit = _CSC_CACHE[path] = _to_csc(problem)
+            while len(_CSC_CACHE) > CSC_CACHE_SIZE:
+                _CSC_CACHE.popitem(last=False)
+        else:
+            _CSC_CACHE.move_to_end(path)
+        problem = hit
     return problem, meta
 
 

@@ -190,42 +190,12 @@ def _as_array(v: object) -> np.ndarray | None:
     return arr.reshape(-1) if arr.ndim <= 1 else arr  # a matrix stays one, to be refused
 
 
-def _problem(state: dict[str, Any], path: str, sparse: bool) -> Any:
-    """The instance at ``path`` (dense, or with CSC matrices), cached per path."""
-    import scipy.sparse as spa
-
-    from qpbench.instances.dense_sets import read_mat_problem
-    from qpbench.instances.load import load_problem
-
-    if state.get("path") != path:
-        state.clear()
-        state["path"] = path
-        # a sparse (9) file is CSC already; a .mat file is a Maros-Meszaros problem
-        read = read_mat_problem if path.endswith(".mat") else load_problem
-        state["dense"] = read(Path(path))
-        state["dense"].check_constraints()
-    if not sparse or spa.issparse(state["dense"].P):
-        return state["dense"]
-    if "sparse" not in state:
-        dense = state["dense"]
-        state["sparse"] = qpsolvers.Problem(
-            spa.csc_matrix(dense.P),
-            dense.q,
-            None if dense.G is None else spa.csc_matrix(dense.G),
-            dense.h,
-            None if dense.A is None else spa.csc_matrix(dense.A),
-            dense.b,
-            dense.lb,
-            dense.ub,
-        )
-    return state["sparse"]
-
-
-def _child_reference(payload: tuple[str, float], state: dict[str, Any], watchdog: Any) -> dict:
+def _child_reference(payload: tuple[str, float], watchdog: Any) -> dict[str, Any]:
+    from qpbench.bench.chains import _load
     from qpbench.solvers.reference import solve_reference
 
     path, time_limit = payload
-    problem = _problem(state, path, sparse=False)
+    problem = _load(path, sparse=False)[0]  # kept in memory for the chains that follow
     arm(watchdog, time_limit + GRACE, 0)
     ref = solve_reference(problem)
     sol = ref.solution
@@ -256,7 +226,6 @@ def _child_main(conn: Connection, watchdog: Any) -> None:
     start_solver_child()  # dies with the parent, ignores SIGINT/SIGTERM, stdout to /dev/null
     warnings.simplefilter("ignore")
     logging.disable(logging.WARNING)
-    import qpsolvers
 
     from qpbench.solvers import register_mpc_solvers, register_solvers, warm_up
 
@@ -264,7 +233,6 @@ def _child_main(conn: Connection, watchdog: Any) -> None:
     register_mpc_solvers()  # hpipm, qpoases, if casadi is installed
     warm_up()  # compile rnn/dnn now, inside the startup limit, not in a timed call
     conn.send(("ready", list(qpsolvers.available_solvers)))
-    state: dict[str, Any] = {}  # the current instance
     functions: dict[str, Callable[..., Any]] = {}  # resolved solve functions
     while True:
         try:
@@ -280,7 +248,7 @@ def _child_main(conn: Connection, watchdog: Any) -> None:
 
                 result: Any = child_chain(conn, watchdog, payload, functions)
             elif kind == "reference":
-                result = _child_reference(payload, state, watchdog)
+                result = _child_reference(payload, watchdog)
             elif kind == "calibrate":
                 from qpbench.bench.noise import child_calibrate
 

@@ -105,7 +105,7 @@ class InstanceCache:
         Memory kept at most [bytes].
     """
 
-    def __init__(self, budget: int = 512 << 20) -> None:
+    def __init__(self, budget: int = 3 << 30) -> None:
         self.budget = budget
         self._entries: OrderedDict[Path, tuple[tuple[Problem, dict, str], int]] = OrderedDict()
         self._used = 0
