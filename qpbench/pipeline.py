@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import logging
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -84,8 +86,11 @@ class Plan:
     #: The dense Maros-Meszaros benchmark (``qpbench beyond``) run here, or None.
     beyond: BeyondPlan | None = None
     #: Steps of the ``paced`` rows (hot chains started at the τ ticks), per scenario,
-    #: shown beside the back-to-back hot rows; only these scenarios run paced.
+    #: shown beside the back-to-back hot rows; only these scenarios run paced, on (10).
     paced_windows: tuple[tuple[str, int, int], ...] = ()
+    #: The hot and paced rows also limit each call to this many deadlines τ (a step
+    #: 10 τ late has failed the loop; the experiment's τ = 1 ms gives 10 ms).
+    hot_time_limit_taus: float | None = None
 
 
 @dataclass(frozen=True)
@@ -144,9 +149,10 @@ FULL = Plan(
     time_limit=0.05,
     loop_stop=None,
     loop_time_limit=900.0,
-    windows=(("fig1", 400, 459), ("fig8", 195, 254), ("experiment", 5000, 5059)),
+    windows=(("fig1", 400, 459), ("fig8", 195, 254), ("experiment", 5000, 5029)),
     beyond=BEYOND_CHEAP,
-    paced_windows=(("experiment", 5000, 5199),),
+    paced_windows=(("experiment", 5000, 5099),),
+    hot_time_limit_taus=10.0,
 )
 
 QUICK = Plan(
@@ -245,6 +251,16 @@ def run_dumps(plan: Plan, dumps: Path, progress: bool, say: Say = _quiet) -> lis
     return folders
 
 
+def _compile_in_background() -> subprocess.Popen:
+    """A process that compiles (or loads) the RNN and DNN kernels into numba's cache."""
+    return subprocess.Popen(
+        [sys.executable, "-c", "from qpbench.solvers import warm_up; warm_up()"],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+
 def run_all(config: AllConfig) -> int:
     """Run every stage; return the exit status (0, or the first stage's failure)."""
     if config.out.exists() and not config.out.is_dir():
@@ -258,13 +274,26 @@ def run_all(config: AllConfig) -> int:
     )
     timings: dict[str, float] = {}
     status = 0
-    timings["compile"] = warm_up()  # numba: ~20 s on a fresh install, then cached
-    say(f"[0/4] neural solvers compiled or loaded ({timings['compile']:.0f} s)")
+    # numba compiles the RNN and DNN kernels (40-80 s on a fresh install, then cached)
+    # in a process of its own while the dumps run on the other core: nothing is
+    # timed before both are done
+    say("[0/4] compiling or loading the neural solvers, beside the dumps")
+    compiling = _compile_in_background()
 
     start = time.perf_counter()
     say("[1/4] dumping instances")
-    folders = run_dumps(plan, out / "dumps", progress, say)
-    timings["dump"] = time.perf_counter() - start
+    try:
+        folders = run_dumps(plan, out / "dumps", progress, say)
+        timings["dump"] = time.perf_counter() - start
+        compiling.wait()
+    finally:
+        if compiling.poll() is None:
+            compiling.kill()
+    timings["compile"] = time.perf_counter() - start
+    loaded = warm_up()  # from the cache now (about 1 s); compiles here if that failed
+    say(
+        f"  neural solvers ready ({timings['compile']:.0f} s beside the dumps, {loaded:.0f} s load)"
+    )
 
     start = time.perf_counter()
     say("[2/4] solving instances")
@@ -288,7 +317,13 @@ def run_all(config: AllConfig) -> int:
     if solved.exit_status != EXIT_INTERRUPTED:
         # each chain through one session, every step in order: what an MPC loop pays
         hot = runner.run_solve(
-            runner.SolveConfig(**common, starts=("hot",), repeats=1, settings=plan.hot_levels)
+            runner.SolveConfig(
+                **common,
+                starts=("hot",),
+                repeats=1,
+                settings=plan.hot_levels,
+                time_limit_taus=plan.hot_time_limit_taus,
+            )
         )
         say("  hot: " + hot.line())
         solved = hot if hot.exit_status else solved
@@ -298,11 +333,12 @@ def run_all(config: AllConfig) -> int:
             # the same chains started at the τ ticks, as a real-time loop runs them
             paced = runner.run_solve(
                 runner.SolveConfig(
-                    **{**common, "dirs": paced_dirs},
+                    **{**common, "dirs": paced_dirs, "formulations": ("condensed",)},
                     starts=("paced",),
                     repeats=1,
                     settings=plan.hot_levels,
                     windows=plan.paced_windows,
+                    time_limit_taus=plan.hot_time_limit_taus,
                 )
             )
             say("  paced: " + paced.line())

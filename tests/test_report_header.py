@@ -114,7 +114,7 @@ def test_the_report_leaves_out_its_own_folders(tmp_path: Path, monkeypatch) -> N
 
 def test_runs_are_recorded_and_named_in_the_header(tmp_path: Path) -> None:
     from qpbench.report import write_report
-    from qpbench.versions import RUNS_FILE, git_commit, read_runs, record_run
+    from qpbench.versions import CODE_DIRS, RUNS_FILE, git_commit, read_runs, record_run
 
     results, out = tmp_path / "results", tmp_path / "out"
     record_run(results, "qpbench solve")
@@ -122,7 +122,9 @@ def test_runs_are_recorded_and_named_in_the_header(tmp_path: Path) -> None:
     (results / RUNS_FILE).open("a").write("{not json\n")  # a torn line is skipped
     runs = read_runs(results)
     assert [r["command"] for r in runs] == ["qpbench solve", "qpbench loop"]
-    commit = git_commit([results])
+    # a run records the state of the code that ran (qpbench/, problems/): a report
+    # written into reports/ by `qpbench all` does not make it "uncommitted"
+    commit = git_commit([results], only=CODE_DIRS)
     assert {r["commit"] for r in runs} == {commit} and all(r["started"] for r in runs)
     text = write_report([results], out, with_figures=False).read_text()
     line = next(x for x in text.splitlines() if x.startswith("| results computed by"))

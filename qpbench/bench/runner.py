@@ -206,6 +206,9 @@ class SolveConfig:
         Worker processes of a ``local`` cluster (None: one per core).
     tau
         Deadline τ of the steps whose files carry none [s]; None: no deadline.
+    time_limit_taus
+        Also limit each call to this many deadlines τ of its chain (None: only
+        ``time_limit``); the row's ``time_limit`` is the limit that applied.
     """
 
     dirs: tuple[Path, ...]
@@ -224,6 +227,18 @@ class SolveConfig:
     cluster: str | None = None
     workers: int | None = None
     tau: float | None = None
+    time_limit_taus: float | None = None
+
+    def effective_time_limit(self, taus: Sequence[float | None]) -> float:
+        """The limit on each call of a chain whose steps have deadlines ``taus`` [s].
+
+        ``time_limit``, capped at ``time_limit_taus`` × the chain's largest τ when
+        that is set (a step that many deadlines late has failed the loop anyway).
+        """
+        known = [t for t in taus if t is not None]
+        if self.time_limit_taus is None or not known:
+            return self.time_limit
+        return min(self.time_limit, self.time_limit_taus * max(known))
 
     def validate(self) -> None:
         """Raise :class:`~qpbench.errors.QPBenchError` naming the first bad field."""
@@ -245,6 +260,10 @@ class SolveConfig:
         ):
             if not (value > 0 and math.isfinite(value)):
                 _bad_usage(f"{name} must be a positive number of seconds, got {value}")
+        if self.time_limit_taus is not None and not (
+            self.time_limit_taus > 0 and math.isfinite(self.time_limit_taus)
+        ):
+            _bad_usage(f"--time-limit-taus must be a positive number, got {self.time_limit_taus}")
         if self.tau is not None and not (self.tau > 0 and math.isfinite(self.tau)):
             _bad_usage(f"--tau must be a positive number of seconds, got {self.tau}")
         if self.max_steps is not None and self.max_steps < 1:
@@ -535,19 +554,82 @@ def open_instances(
 ) -> Opened:
     """Read, validate and find the reference of each instance; invalid files are named."""
     manifests: dict[Path, dict[str, str]] = {}
-    opened: Opened = {}
+    found: list[tuple[_Instance, Any]] = []
     for r in refs:
         try:
-            inst, problem = _open(r, manifests, cache, config.tau)
+            found.append(_open(r, manifests, cache, config.tau))
         except InstanceError as exc:
             summary.invalid.append((r.name, exc.reason))
             logger.warning("skipped %s: %s", r.name, exc.reason)
-            continue
-        ref = _reference(worker, inst, problem, config.out, config.reference_time_limit)
+    references = compute_references(worker, found, config)
+    opened: Opened = {}
+    for inst, _ in found:
+        ref = references[inst.ref.name]
         if not ref.accepted:
             summary.reference_failures += 1
-        opened[r.name] = (inst, ref)
+        opened[inst.ref.name] = (inst, ref)
     return opened
+
+
+def compute_references(
+    worker: Worker, found: list[tuple[_Instance, Any]], config: SolveConfig
+) -> dict[str, reference_cache.CachedReference]:
+    """The reference of each instance: from the cache, else solved and cached.
+
+    Nothing is timed yet, so the missing ones are solved on every core: ``worker``
+    and one more worker process per further core, each driven by a thread.
+    """
+    import os
+    import threading
+
+    references: dict[str, reference_cache.CachedReference] = {}
+    missing: list[tuple[_Instance, Any]] = []
+    for inst, problem in found:
+        cached = reference_cache.load_cached(
+            config.out, inst.ref.name, inst.sha256, config.reference_time_limit
+        )
+        if cached is None:
+            missing.append((inst, problem))
+        else:
+            references[inst.ref.name] = cached
+    if not missing:
+        return references
+    n_workers = max(1, min(os.cpu_count() or 1, len(missing) // 8, 4))
+    workers = [worker] + [Worker() for _ in range(n_workers - 1)]
+    lock = threading.Lock()
+    failures: list[BaseException] = []
+
+    def drain(w: Worker) -> None:
+        try:
+            while True:
+                with lock:
+                    if not missing or failures:
+                        return
+                    inst, problem = missing.pop()
+                ref = _reference(w, inst, problem, config.out, config.reference_time_limit)
+                with lock:
+                    references[inst.ref.name] = ref
+        except BaseException as exc:  # e.g. a worker that cannot start: stop all
+            failures.append(exc)
+
+    threads = [threading.Thread(target=drain, args=(w,), daemon=True) for w in workers]
+    try:
+        for t in threads:
+            t.start()
+        while any(t.is_alive() for t in threads):
+            for t in threads:
+                t.join(0.2)
+    except KeyboardInterrupt:
+        failures.append(KeyboardInterrupt())
+        for t in threads:
+            t.join(5.0)
+        raise
+    finally:
+        for w in workers[1:]:
+            w.close()
+    if failures:
+        raise failures[0]
+    return references
 
 
 def run_chains(
@@ -645,13 +727,14 @@ def run_chain_rows(
     Returns the chain's reopenings (``hot`` and ``paced``).
     """
     session = start in ("hot", "paced")
-    options = solver.info.settings(LEVELS[level], config.time_limit)
+    time_limit = config.effective_time_limit([opened[r.name][0].tau for r in refs])
+    options = solver.info.settings(LEVELS[level], time_limit)
     task = ChainTask(
         paths=[str(r.path) for r in refs],
         steps=[int(r.step) for r in refs],
         solver=solver.spec,
         options=options,
-        time_limit=config.time_limit,
+        time_limit=time_limit,
         start="hot" if session else start,
         passes=config.repeats,
         sparse=solver.info.sparse,
@@ -676,7 +759,7 @@ def run_chain_rows(
         problem = cache.get(r.path)[0]
         row = make_row(
             problem, inst, ref, solver.name, level, start, step.outcome,
-            config.time_limit, config.repeats, step.warm_started, extra,
+            time_limit, config.repeats, step.warm_started, extra,
         )  # fmt: skip
         emit(row)
         if row["status"] in ("error", "crashed", "timeout"):

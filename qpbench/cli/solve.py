@@ -81,6 +81,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         f"of its step over the passes (default {DEFAULT_REPEATS})",
     )
     p.add_argument(
+        "--time-limit-taus",
+        type=positive_seconds,
+        metavar="K",
+        help="also limit each call to K deadlines τ of its chain (a step that late has "
+        "failed the loop); the rows record the limit that applied",
+    )
+    p.add_argument(
         "--tau",
         type=positive_seconds,
         metavar="SECONDS",
@@ -133,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
         formulations=tuple(args.formulations),
         warm_mode=args.warm_mode,
         tau=args.tau,
+        time_limit_taus=args.time_limit_taus,
     )
     config.validate()  # before a cluster is started
     with cluster_session(args, "solve") as address:
