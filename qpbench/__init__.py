@@ -27,4 +27,16 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+
+def register_solvers() -> list[str]:
+    """Add ``"rnn"`` and ``"dnn"`` to qpsolvers' registry; return the names added.
+
+    Then ``qpsolvers.solve_problem(problem, solver="rnn")`` works. (Imported on
+    call, so that ``import qpbench`` stays light.)
+    """
+    from qpbench.solvers import register_solvers as register
+
+    return register()
+
+
+__all__ = ["__version__", "register_solvers"]

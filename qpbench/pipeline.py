@@ -89,7 +89,7 @@ class Plan:
     #: shown beside the back-to-back hot rows; only these scenarios run paced, on (10).
     paced_windows: tuple[tuple[str, int, int], ...] = ()
     #: The hot and paced rows also limit each call to this many deadlines τ (a step
-    #: 10 τ late has failed the loop; the experiment's τ = 1 ms gives 10 ms).
+    #: 20 τ late has failed the loop; the experiment's τ = 1 ms gives 20 ms).
     hot_time_limit_taus: float | None = None
 
 
@@ -152,7 +152,7 @@ FULL = Plan(
     windows=(("fig1", 400, 459), ("fig8", 195, 254), ("experiment", 5000, 5029)),
     beyond=BEYOND_CHEAP,
     paced_windows=(("experiment", 5000, 5099),),
-    hot_time_limit_taus=10.0,
+    hot_time_limit_taus=20.0,
 )
 
 QUICK = Plan(
@@ -252,9 +252,17 @@ def run_dumps(plan: Plan, dumps: Path, progress: bool, say: Say = _quiet) -> lis
 
 
 def _compile_in_background() -> subprocess.Popen:
-    """A process that compiles (or loads) the RNN and DNN kernels into numba's cache."""
+    """A process that compiles (or loads) the RNN and DNN kernels into numba's cache.
+
+    It imports this very qpbench (numba's cache is keyed by the source files), not
+    one that happens to lie in the working directory.
+    """
+    root = str(Path(__file__).resolve().parents[1])
+    code = (
+        f"import sys; sys.path.insert(0, {root!r}); from qpbench.solvers import warm_up; warm_up()"
+    )
     return subprocess.Popen(
-        [sys.executable, "-c", "from qpbench.solvers import warm_up; warm_up()"],
+        [sys.executable, "-c", code],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

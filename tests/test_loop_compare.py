@@ -53,3 +53,11 @@ def test_rerun_skips_finished_runs(tmp_path):
     assert (tmp_path / "loop" / "fig1" / "quadprog.csv").stat().st_mtime_ns == stamp
     assert len(again) == len(first) == 1
     assert len(read_summary(tmp_path)) == 1
+
+
+def test_a_config_built_in_python_runs_in_the_child(tmp_path):
+    """Loop children get the config itself, never look it up by name."""
+    mine = LoopConfig("my-quadprog", "quadprog")
+    assert mine.name not in CONFIGS
+    table = compare([load_scenario("fig1")], [mine], tmp_path, stop=0.05, progress=False)
+    assert table.set_index("config").loc["my-quadprog", "status"] == "ok"

@@ -177,3 +177,26 @@ def test_a_worker_that_cannot_start_stops_the_run_with_status_1(tmp_path: Path) 
     last = result.stderr.strip().splitlines()[-1]
     assert last.startswith("qpbench: error: the solver worker cannot start")
     assert load_results(out).empty  # nothing stored: a rerun computes it
+
+
+def test_exported_mat_files_are_an_instance_folder(tmp_path: Path) -> None:
+    """The exports' ``.mat`` files run through ``solve`` like any QP folder."""
+    exported = tmp_path / "mat"
+    code = subprocess.run(
+        [sys.executable, "-m", "qpbench", "export", str(SAMPLE), "--format", "mat",
+         "--out", str(exported)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert code.returncode == 0, code.stderr
+    folder = next(p.parent for p in exported.rglob("step_*.mat"))
+    out = tmp_path / "res"
+    config = SolveConfig(
+        dirs=(folder,), solvers=("daqp",), settings=("mid",), starts=("cold", "hot"),
+        repeats=1, out=out, progress=False, tau=0.01,
+    )  # fmt: skip
+    summary = run_solve(config)
+    assert summary.exit_status == 0, summary.invalid
+    df = load_results(out)
+    n_files = len(list(folder.glob("step_*.mat")))
+    assert len(df) == 2 * n_files and df.success.all()
+    assert (df.tau == 0.01).all() and df.deadline_miss.notna().all()

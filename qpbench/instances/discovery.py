@@ -18,7 +18,10 @@ import qpsolvers
 
 logger = logging.getLogger(__name__)
 
-STEP_PATTERN = re.compile(r"step_(\d+)\.npz$")
+#: Condensed (10) step files: the instance format, qpsolvers' ``Problem.save``
+#: (``step_00012.npz``), or the Maros-Meszaros ``.mat`` layout of the exports
+#: (``step_00012.mat``).
+STEP_PATTERN = re.compile(r"step_(\d+)\.(?:npz|mat)$")
 #: Sparse (9) files beside the dense ones: ``step_00012.sparse.npz``.
 SPARSE_PATTERN = re.compile(r"step_(\d+)\.sparse\.npz$")
 _PATTERNS = {"condensed": STEP_PATTERN, "sparse": SPARSE_PATTERN}
@@ -74,7 +77,7 @@ def discover(dump_dir: Path, formulations: tuple[str, ...] = ("condensed",)) -> 
     """
     dump_dir = Path(dump_dir).resolve()
     patterns = [_PATTERNS[f] for f in formulations]
-    if any(pat.search(p.name) for p in dump_dir.glob("step_*.npz") for pat in patterns):
+    if any(pat.search(p.name) for p in dump_dir.glob("step_*") for pat in patterns):
         scenario_dirs = [dump_dir]
         root = dump_dir.parent
     else:
@@ -82,7 +85,7 @@ def discover(dump_dir: Path, formulations: tuple[str, ...] = ("condensed",)) -> 
         root = dump_dir
     refs: list[InstanceRef] = []
     for sdir in scenario_dirs:
-        for path in sdir.glob("step_*.npz"):
+        for path in sorted(sdir.glob("step_*")):
             for formulation in formulations:
                 match = _PATTERNS[formulation].search(path.name)
                 if match is None:

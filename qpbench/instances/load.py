@@ -55,6 +55,10 @@ def load_instance(path: Path | str) -> tuple[Problem, dict[str, np.ndarray], str
     InstanceError
         If the file is missing, truncated, corrupt or inconsistent.
     """
+    if Path(path).suffix == ".mat":  # the exports' Maros-Meszaros layout: no metadata
+        from qpbench.instances.dense_sets import read_mat_problem
+
+        return read_mat_problem(path), {}, CONDENSED
     if formulation_of(path) == SPARSE:
         sparse = read_sparse_instance(path)
         return sparse.problem, sparse.meta, SPARSE

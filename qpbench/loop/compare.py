@@ -236,7 +236,7 @@ SUMMARY_COLUMNS = [
 
 
 def _run_one(
-    scenario_path: str | Scenario, config_name: str, record_path: str, stop: float | None
+    scenario_path: str | Scenario, config: LoopConfig, record_path: str, stop: float | None
 ) -> None:
     """Child process: run one loop, write its record and a metrics JSON beside it."""
     start_solver_child()  # dies with the parent, ignores SIGINT/SIGTERM, stdout to /dev/null
@@ -248,7 +248,6 @@ def _run_one(
     scenario = (
         scenario_path if isinstance(scenario_path, Scenario) else load_scenario(scenario_path)
     )
-    config = CONFIGS[config_name]
     if config.solver in SOLVERS and SOLVERS[config.solver].optional:
         register_mpc_solvers()  # hpipm, qpoases: casadi's plugins
     form = config.formulation
@@ -288,7 +287,7 @@ def run_config(
         target=_run_one,
         args=(
             scenario if scenario.path is None else str(scenario.path),
-            config.name,
+            config,
             str(record),
             stop,
         ),

@@ -28,7 +28,6 @@ import pandas as pd
 from qpbench import cluster as dask_cluster
 from qpbench.fileio import write_atomic
 from qpbench.loop.compare import (
-    CONFIGS,
     LOOP_DIR,
     LoopConfig,
     run_config,
@@ -56,7 +55,7 @@ class LoopRun:
 
 
 def loop_task(
-    scenario: Scenario, config_name: str, time_limit: float, stop: float | None
+    scenario: Scenario, config: LoopConfig, time_limit: float, stop: float | None
 ) -> LoopRun:
     """Dask task (or a plain call): one closed-loop run, in a scratch folder.
 
@@ -64,15 +63,14 @@ def loop_task(
     ----------
     scenario
         What to run.
-    config_name
-        A key of :data:`qpbench.loop.compare.CONFIGS`.
+    config
+        The loop config itself (never looked up by name: one built in Python runs too).
     time_limit
         Wall-clock limit of the run [s].
     stop
         Run only the first ``stop`` seconds [s].
     """
     dask_cluster.allow_children()
-    config = CONFIGS[config_name]
     scenario = replace(scenario, path=None)  # the child takes it as it is, not from a file
     with tempfile.TemporaryDirectory(prefix="qpbench-loop-") as scratch:
         row = run_config(scenario, config, Path(scratch), time_limit, stop)
@@ -139,7 +137,7 @@ def compare_on_cluster(
     """
     from tqdm import tqdm
 
-    tasks = [((s, c), (s, c.name, time_limit, stop)) for s, c in todo]
+    tasks = [((s, c), (s, c, time_limit, stop)) for s, c in todo]
     bar = tqdm(total=len(tasks), desc="closed loop", unit="run", disable=not progress)
     try:
         for done in dask_cluster.map_tasks(cluster, workers, "qpbench-loop", loop_task, tasks):

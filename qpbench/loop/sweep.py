@@ -482,7 +482,7 @@ def _run_locked(
         len(configs),
         len(todo),
     )
-    tasks = [((p, c), (p.scenario, c, config.time_limit, stop)) for p, c in todo]
+    tasks = [((p, c), (p.scenario, CONFIGS[c], config.time_limit, stop)) for p, c in todo]
     bar = tqdm(
         total=len(tasks), desc=f"sweep {sweep.name}", unit="run", disable=not config.progress
     )
