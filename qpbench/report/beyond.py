@@ -206,5 +206,6 @@ def section_beyond(
             "one colour and marker per solver.",
             lambda: _profile(df, levels),
         )
+        w.flush()
         parts.extend(w.parts)
     return "\n".join(parts), [(str(path), sha256_file(path))]

@@ -77,6 +77,7 @@ def write_report(
         paper_figures(inputs, w)
         w.parts.append("### Solver comparisons\n")
         solver_figures(inputs, w)
+        w.flush()
         body.append("## Figures\n\n" + "\n".join(w.parts))
     if sweeps := section_sweeps(dirs, out, with_figures):
         body.append(sweeps)

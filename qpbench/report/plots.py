@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import json
 import logging
+import multiprocessing
+import os
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 from matplotlib.figure import Figure
@@ -27,24 +32,104 @@ from qpbench.report.stats import families, family_key, has_reference
 logger = logging.getLogger(__name__)
 
 
+#: Figures drawn at once by forked processes, at the most (one per core).
+DRAW_PROCESSES = min(2, os.cpu_count() or 1)
+#: Fewer pending figures than this are drawn in this process.
+FORK_FROM = 4
+
+#: A figure to draw: its index in ``parts``, name, caption and builder.
+_Job = tuple[int, str, str, Callable[[], Figure]]
+
+
+def _draw(jobs: list[_Job], out: Path) -> dict[str, str]:
+    """Draw and save ``jobs``; return the error of each figure that failed, by name."""
+    errors: dict[str, str] = {}
+    for _, name, _, build in jobs:
+        try:
+            figures.save(build(), out / "figures" / f"{name}.png")
+        except Exception as exc:  # a figure must not take the whole report down
+            logger.exception("figure %s could not be drawn", name)
+            errors[name] = f"{type(exc).__name__}: {exc}"
+    return errors
+
+
+def _draw_in_child(jobs: list[_Job], out: Path, errors_file: Path, counter: Any) -> None:
+    """Draw the next job not taken yet until none is left (a shared counter balances)."""
+    errors: dict[str, str] = {}
+    done: list[str] = []
+    while True:
+        with counter.get_lock():
+            i = counter.value
+            counter.value += 1
+        if i >= len(jobs):
+            break
+        errors.update(_draw([jobs[i]], out))
+        done.append(jobs[i][1])
+    errors_file.write_text(json.dumps({"errors": errors, "done": done}))
+
+
+def _draw_forked(jobs: list[_Job], out: Path) -> dict[str, str]:
+    """:func:`_draw` over :data:`DRAW_PROCESSES` forked processes (no pickling), each
+    taking the next figure not taken yet.
+
+    Drawing is the report's slowest part and is not timed: every core may do it.
+    A process that dies leaves its figures marked as not drawn.
+    """
+    context = multiprocessing.get_context("fork")
+    counter = context.Value("i", 0)
+    errors: dict[str, str] = {}
+    done: set[str] = set()
+    with tempfile.TemporaryDirectory(prefix="qpbench-figures-") as scratch:
+        children = []
+        for i in range(DRAW_PROCESSES):
+            errors_file = Path(scratch) / f"errors-{i}.json"
+            args = (jobs, out, errors_file, counter)
+            child = context.Process(target=_draw_in_child, args=args)
+            child.start()
+            children.append((child, errors_file))
+        for child, errors_file in children:
+            child.join()
+            if child.exitcode == 0 and errors_file.exists():
+                report = json.loads(errors_file.read_text())
+                errors.update(report["errors"])
+                done.update(report["done"])
+    for _, name, _, _ in jobs:
+        if name not in done and name not in errors:
+            errors[name] = "its drawing process died"
+    return errors
+
+
 @dataclass
 class FigureWriter:
-    """Writes figures under ``out/figures`` and collects their Markdown."""
+    """Writes figures under ``out/figures`` and collects their Markdown.
+
+    :meth:`add` only queues a figure; :meth:`flush` draws the queued ones (over
+    the cores, in forked processes, when there are several) and fills in their
+    Markdown. Read ``parts`` after :meth:`flush`.
+    """
 
     out: Path
     parts: list[str] = field(default_factory=list)
+    _pending: list[_Job] = field(default_factory=list)
 
     def add(self, name: str, caption: str, build: Callable[[], Figure]) -> None:
-        """Build, save and reference one figure; a failure to draw is noted, not raised."""
-        path = self.out / "figures" / f"{name}.png"
-        try:
-            fig = build()
-            figures.save(fig, path)
-        except Exception as exc:  # a figure must not take the whole report down
-            logger.exception("figure %s could not be drawn", name)
-            self.note(f"Figure `{name}` could not be drawn: {type(exc).__name__}: {exc}")
+        """Queue one figure; a failure to draw is noted in its place, not raised."""
+        self.parts.append("")  # its Markdown, once drawn
+        self._pending.append((len(self.parts) - 1, name, caption, build))
+
+    def flush(self) -> None:
+        """Draw the queued figures and put their Markdown (or why not) in ``parts``."""
+        jobs, self._pending = self._pending, []
+        if not jobs:
             return
-        self.parts.append(f"![{name}](figures/{path.name})\n\n*{caption}*\n")
+        (self.out / "figures").mkdir(parents=True, exist_ok=True)
+        forked = len(jobs) >= FORK_FROM and DRAW_PROCESSES > 1
+        errors = _draw_forked(jobs, self.out) if forked else _draw(jobs, self.out)
+        for index, name, caption, _ in jobs:
+            if name in errors:
+                self.parts[index] = f"- Figure `{name}` could not be drawn: {errors[name]}\n"
+            else:
+                self.parts[index] = f"![{name}](figures/{name}.png)\n\n*{caption}*\n"
 
     def clear_old(self) -> None:
         """Remove the PNG files of a previous report, so none is left stale."""

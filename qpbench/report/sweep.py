@@ -173,5 +173,6 @@ def section_sweeps(dirs: Sequence[Path], out: Path, with_figures: bool = True) -
         if with_figures:
             w = FigureWriter(out)
             _figures(result, w)
+            w.flush()
             parts.extend(w.parts)
     return "\n".join(parts)
