@@ -86,10 +86,27 @@ def test_every_layer_is_known() -> None:
         assert layer in LAYERS or layer in FOUNDATION, f"{path}: layer {layer!r} not in LAYERS"
 
 
+def _function_import_lines(path: Path) -> set[int]:
+    """Lines of the imports made inside a function body (run on call, not on import)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    return {
+        node.lineno
+        for func in ast.walk(tree)
+        if isinstance(func, ast.FunctionDef | ast.AsyncFunctionDef)
+        for node in ast.walk(func)
+        if isinstance(node, ast.Import | ast.ImportFrom)
+    }
+
+
 @pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(PACKAGE.parent)))
 def test_imports_go_down(path: Path) -> None:
+    """Each layer imports only below it; the package root's public entry points
+    (``qpbench.register_solvers()``) import what they wrap when called."""
     own = _layer(_module_name(path)) if path != PACKAGE / "__init__.py" else "__init__"
+    facade = _function_import_lines(path) if own == "__init__" else set()
     for line, module in _imports(path):
+        if line in facade:
+            continue
         target = _layer(module)
         if target == own:
             continue
