@@ -53,9 +53,9 @@ def plain_loop(window, solver: str, level: str, passes: int) -> dict[str, float]
     settings = info.settings(LEVELS[level], 10.0)
     cold_problems = window.problems
     if info.sparse:
-        from qpbench.bench.chains import _to_csc
+        from qpbench.instances.load import csc_problem
 
-        cold_problems = [_to_csc(p) for p in window.problems]
+        cold_problems = [csc_problem(p) for p in window.problems]
     n = len(window.problems)
     cold = np.empty((passes, n))
     hot = np.empty((passes, n))

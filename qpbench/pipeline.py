@@ -297,11 +297,11 @@ def run_all(config: AllConfig) -> int:
     finally:
         if compiling.poll() is None:
             compiling.kill()
-    timings["compile"] = time.perf_counter() - start
+    compiled = time.perf_counter() - start
     loaded = warm_up()  # from the cache now (about 1 s); compiles here if that failed
-    say(
-        f"  neural solvers ready ({timings['compile']:.0f} s beside the dumps, {loaded:.0f} s load)"
-    )
+    # only what the compile added past the dumps, so that the stage times add up
+    timings["compile after the dumps"] = time.perf_counter() - start - timings["dump"]
+    say(f"  neural solvers ready ({compiled:.0f} s beside the dumps, {loaded:.0f} s load)")
 
     start = time.perf_counter()
     say("[2/4] solving instances")

@@ -18,9 +18,10 @@ The same rules hold for every start and every path that runs a chain (serial
   solve), measured with :func:`time.perf_counter` in the process that runs it;
 - between two timed calls the child only takes the next QP from memory (the
   files are read ahead, :data:`READ_AHEAD` at a time) and builds the warm start.
-  It never waits on the parent: each finished step goes into the pipe without an
-  answer expected (:data:`FLUSH_STEPS`), the parent computes the metrics and
-  writes the rows while the child goes on, and the time limit is enforced through a watchdog in
+  It never waits on the parent: each finished step goes into the pipe at once,
+  without an answer expected (so a crash in the last pass loses no finished
+  step), the parent computes the metrics and writes the rows while the child
+  goes on, and the time limit is enforced through a watchdog in
   shared memory (:func:`qpbench.bench.worker.arm`);
 - there is no untimed warm-up call: ``passes`` = R means R passes over the
   chain, each step's runtime the median over the passes (``runtime_min`` its
@@ -68,20 +69,13 @@ from qpbench.bench.worker import (
     arm,
     split_spec,
 )
-from qpbench.instances.load import InstanceCache
+from qpbench.instances.load import InstanceCache, csc_problem
 from qpbench.sessions.warm_start import DEFAULT_WARM_MODE
 
 logger = logging.getLogger(__name__)
 
 #: Starts a chain can have.
 CHAIN_STARTS = ("cold", "warm", "hot")
-#: Seconds between two batches of finished steps sent by the child (at the most).
-FLUSH_SECONDS = 0.25
-#: Steps in one batch, at the most. One: each finished step is in the pipe (the
-#: kernel's buffer) before the next timed call, so a crash loses none and no step
-#: is ever solved twice; the send does not wait for the parent, which reads it at
-#: once and builds the row on another core.
-FLUSH_STEPS = 1
 #: Instance files read ahead into memory before their timed calls.
 READ_AHEAD = 64
 
@@ -203,24 +197,6 @@ def _solution_from(warm: tuple[np.ndarray | None, ...], problem: qpsolvers.Probl
 _CHILD_CACHE = InstanceCache()
 
 
-def _to_csc(problem: qpsolvers.Problem) -> qpsolvers.Problem:
-    import scipy.sparse as spa
-
-    def csc(m: Any) -> Any:
-        return None if m is None else spa.csc_matrix(m)
-
-    return qpsolvers.Problem(
-        csc(problem.P),
-        problem.q,
-        csc(problem.G),
-        problem.h,
-        csc(problem.A),
-        problem.b,
-        problem.lb,
-        problem.ub,
-    )
-
-
 #: CSC copies of dense instances for the solvers that take sparse matrices, kept
 #: (least recently used out) so that each pass of a chain does not convert again.
 _CSC_CACHE: OrderedDict[str, qpsolvers.Problem] = OrderedDict()
@@ -241,7 +217,7 @@ def _load(path: str, sparse: bool) -> tuple[qpsolvers.Problem, dict[str, Any]]:
     if sparse and not spa.issparse(problem.P):
         hit = _CSC_CACHE.get(path)
         if hit is None:
-            hit = _CSC_CACHE[path] = _to_csc(problem)
+            hit = _CSC_CACHE[path] = csc_problem(problem)
             while len(_CSC_CACHE) > CSC_CACHE_SIZE:
                 _CSC_CACHE.popitem(last=False)
         else:
@@ -266,26 +242,6 @@ class _Pacer:
             self.next_tick += tau * (1 + int((now - self.next_tick) // tau))
         time.sleep(max(0.0, self.next_tick - now))
         self.next_tick += tau
-
-
-class _Sender:
-    """The child's batches of finished steps (never waits for an answer)."""
-
-    def __init__(self, conn: Connection) -> None:
-        self.conn = conn
-        self.buffer: list[ChainStep] = []
-        self.last = time.perf_counter()
-
-    def add(self, step: ChainStep) -> None:
-        self.buffer.append(step)
-        if len(self.buffer) >= FLUSH_STEPS or time.perf_counter() - self.last > FLUSH_SECONDS:
-            self.flush()
-
-    def flush(self) -> None:
-        if self.buffer:
-            self.conn.send(("steps", self.buffer))
-        self.buffer = []
-        self.last = time.perf_counter()
 
 
 def _fill(outcome: SolveOutcome, solution: Any) -> None:
@@ -422,7 +378,6 @@ def child_chain(
     times: list[list[float]] = [[] for _ in range(n)]
     solver_times: list[list[float]] = [[] for _ in range(n)]
     over: set[int] = set()  # steps past the time limit in an earlier pass: not repeated
-    sender = _Sender(conn)
     try:
         for p in range(task.passes):
             last = p == task.passes - 1
@@ -464,8 +419,7 @@ def child_chain(
                     if i in over:
                         outcome.status = "timeout"
                     reopens = getattr(runner, "reopens", 0)
-                    sender.add(ChainStep(i, outcome, setup, native, warm, reopens))
-        sender.flush()
+                    conn.send(("steps", [ChainStep(i, outcome, setup, native, warm, reopens)]))
     finally:
         runner.close()
     return {"reopens": getattr(runner, "reopens", 0)}

@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import qpsolvers
-import scipy.sparse as spa
 from qpsolvers import Problem
 
 from qpbench.instances import discovery
 from qpbench.instances.format import read_instance
+from qpbench.instances.load import csc_problem
 from qpbench.schemes.layout import layout_from_metadata
 from qpbench.sessions import WarmStarter, open_session
 from qpbench.sessions.warm_start import HorizonLayout
@@ -104,22 +104,6 @@ def load_window(scenario_dir: Path, first: int | None = None, count: int | None 
     )
 
 
-def _sparse(problem: Problem) -> Problem:
-    def csc(m: object) -> object:
-        return None if m is None else spa.csc_matrix(m)
-
-    return Problem(
-        csc(problem.P),
-        problem.q,
-        csc(problem.G),
-        problem.h,
-        csc(problem.A),
-        problem.b,
-        problem.lb,
-        problem.ub,
-    )
-
-
 def bench_window(
     window: Window,
     solvers: list[str],
@@ -143,7 +127,7 @@ def bench_window(
     for solver in solvers:
         info = SOLVERS[solver]
         settings = info.settings(LEVELS[level], time_limit)
-        cold_problems = [_sparse(p) if info.sparse else p for p in window.problems]
+        cold_problems = [csc_problem(p) if info.sparse else p for p in window.problems]
         sessions = {
             m: open_session(solver, window.problems[0], settings) for m in modes if m != "cold"
         }

@@ -81,6 +81,25 @@ def load_problem(path: Path | str) -> Problem:
     return load_instance(path)[0]
 
 
+def csc_problem(problem: Problem) -> Problem:
+    """``problem`` with P, G and A as CSC matrices, for the solvers that take sparse ones."""
+    import scipy.sparse as spa
+
+    def csc(m: object) -> object:
+        return None if m is None else spa.csc_matrix(m)
+
+    return Problem(
+        csc(problem.P),
+        problem.q,
+        csc(problem.G),
+        problem.h,
+        csc(problem.A),
+        problem.b,
+        problem.lb,
+        problem.ub,
+    )
+
+
 def _nbytes(problem: Problem, meta: dict[str, np.ndarray]) -> int:
     """Approximate memory of a loaded instance [bytes]."""
     total = sum(np.asarray(v).nbytes for v in meta.values())
