@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import subprocess
 import sys
 import time
@@ -91,6 +92,12 @@ class Plan:
     #: The hot and paced rows also limit each call to this many deadlines τ (a step
     #: 20 τ late has failed the loop; the experiment's τ = 1 ms gives 20 ms).
     hot_time_limit_taus: float | None = None
+    #: Timed processes at once (capped at the host's cores) in the closed-loop and
+    #: beyond stages, when no cluster is given: each run is one process, so two
+    #: side by side halve those stages on 2 cores. The solve stage's chains run one
+    #: at a time (its parent builds the rows on the other core). The noise floor of
+    #: each stage records how many ran side by side.
+    side_by_side: int = 1
 
 
 @dataclass(frozen=True)
@@ -153,6 +160,7 @@ FULL = Plan(
     beyond=BEYOND_CHEAP,
     paced_windows=(("experiment", 5000, 5099),),
     hot_time_limit_taus=20.0,
+    side_by_side=2,
 )
 
 QUICK = Plan(
@@ -290,32 +298,39 @@ def run_all(config: AllConfig) -> int:
 
     start = time.perf_counter()
     say("[1/4] dumping instances")
+    solvers = tuple(SOLVERS)  # those not installed (the mpc extra) are skipped, with a note
     try:
         folders = run_dumps(plan, out / "dumps", progress, say)
         timings["dump"] = time.perf_counter() - start
+        common = {
+            "dirs": tuple(folders),
+            "out": out,
+            "solvers": solvers,
+            "formulations": FORMULATIONS,
+            "time_limit": plan.time_limit,
+            "progress": progress,
+            "cluster": config.cluster,
+            "workers": config.workers,
+        }
+        # untimed, so beside the compile: the reference of every instance (cached
+        # for the solve stage, which then times from its first row)
+        opened = runner.precompute_references(runner.SolveConfig(**common))
+        timings["references"] = time.perf_counter() - start - timings["dump"]
+        say(f"  references of {opened} instances ready")
         compiling.wait()
     finally:
         if compiling.poll() is None:
             compiling.kill()
     compiled = time.perf_counter() - start
     loaded = warm_up()  # from the cache now (about 1 s); compiles here if that failed
-    # only what the compile added past the dumps, so that the stage times add up
-    timings["compile after the dumps"] = time.perf_counter() - start - timings["dump"]
+    # only what the compile added past the dumps and references, so that the stage
+    # times add up
+    past = compiled - timings["dump"] - timings["references"]
+    timings["compile after those"] = max(past, 0.0) + loaded
     say(f"  neural solvers ready ({compiled:.0f} s beside the dumps, {loaded:.0f} s load)")
 
     start = time.perf_counter()
     say("[2/4] solving instances")
-    solvers = tuple(SOLVERS)  # those not installed (the mpc extra) are skipped, with a note
-    common = {
-        "dirs": tuple(folders),
-        "out": out,
-        "solvers": solvers,
-        "formulations": FORMULATIONS,
-        "time_limit": plan.time_limit,
-        "progress": progress,
-        "cluster": config.cluster,
-        "workers": config.workers,
-    }
     solved = runner.run_solve(
         runner.SolveConfig(
             **common, starts=("cold", "warm"), repeats=plan.repeats, windows=plan.windows
@@ -366,6 +381,10 @@ def run_all(config: AllConfig) -> int:
         [loop_compare.CONFIGS[c] for c in sorted(planned)]
     )[1]:
         say(f"  skipping loop config {name}: {reason}")
+    cluster, workers = config.cluster, config.workers
+    side = min(plan.side_by_side, os.cpu_count() or 1)
+    if cluster is None and workers is None and side > 1:
+        cluster, workers = "local", side
     for names, configs in plan.loops:
         loop_compare.compare(
             [load_scenario(n) for n in names],
@@ -374,8 +393,8 @@ def run_all(config: AllConfig) -> int:
             time_limit=plan.loop_time_limit,
             stop=plan.loop_stop,
             progress=progress,
-            cluster=config.cluster,
-            workers=config.workers,
+            cluster=cluster,
+            workers=workers,
         )
     timings["loop"] = time.perf_counter() - start
 
@@ -390,7 +409,7 @@ def run_all(config: AllConfig) -> int:
                 out=out,
                 levels=beyond.levels,
                 max_size=beyond.max_size,
-                workers=config.workers or 1,
+                workers=config.workers or side,
                 cluster=config.cluster,
                 progress=progress,
             )

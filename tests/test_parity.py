@@ -19,9 +19,9 @@ import pytest
 
 from qpbench.bench.beyond import BeyondConfig, run_beyond
 from qpbench.bench.beyond_results import read_results
-from qpbench.bench.noise import read_noise
 from qpbench.bench.results import load_results
 from qpbench.bench.runner import SolveConfig, run_solve
+from qpbench.noise import read_noise
 
 pytestmark = pytest.mark.filterwarnings("ignore")
 

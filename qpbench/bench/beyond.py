@@ -41,7 +41,8 @@ from typing import Any
 import qpsolvers
 
 from qpbench import cluster as dask_cluster
-from qpbench.bench import noise, validity
+from qpbench import noise
+from qpbench.bench import validity
 from qpbench.bench.beyond_results import (
     BEYOND_DIR,
     RESULTS_FILE,

@@ -14,7 +14,7 @@ the executor differs. Units of work:
   solver, level) is in, since it starts from their solutions;
 - **hot** and **paced** chains whole (one session from step to step), longest
   first;
-- **noise**: the noise-floor workload (:mod:`qpbench.bench.noise`) on every
+- **noise**: the noise-floor workload (:mod:`qpbench.noise`) on every
   worker side by side, before the first chain and after the last.
 
 A local cluster never runs more worker processes than the host has cores
@@ -42,7 +42,8 @@ from pathlib import Path
 from typing import Any
 
 from qpbench import cluster as dask_cluster
-from qpbench.bench import noise, reference_cache
+from qpbench import noise
+from qpbench.bench import reference_cache
 from qpbench.bench.results import KEY, ResultsStore
 from qpbench.bench.runner import (
     CONSOLIDATE_EVERY,

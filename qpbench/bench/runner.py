@@ -25,7 +25,7 @@ that is restarted if a solver crashes it: ``--repeats R`` is R passes over the
 chain, a row's runtime the median of its step over the passes, with no untimed
 warm-up. ``paced`` rows are ``hot`` chains whose steps start at the τ ticks.
 A noise-floor workload is timed the same way before and after the chains
-(:mod:`qpbench.bench.noise`). Every row has the scenario's sampling
+(:mod:`qpbench.noise`). Every row has the scenario's sampling
 interval ``tau`` and ``deadline_miss`` (``runtime`` > τ, or no runtime).
 The metrics (:mod:`qpbench.solvers.kkt`) are computed against a reference solution
 computed once per instance and cached (:mod:`qpbench.bench.reference_cache`). Rows
@@ -57,7 +57,8 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from qpbench.bench import noise, reference_cache
+from qpbench import noise
+from qpbench.bench import reference_cache
 from qpbench.bench.chains import ChainStep, ChainTask, StepInit, run_chain
 from qpbench.bench.initvals import dual_options
 from qpbench.bench.results import RESULTS_FILE, ResultsStore
@@ -526,6 +527,8 @@ def run_solve(config: SolveConfig) -> RunSummary:
 
     try:
         worker.ensure_started()
+        if chains:  # the child reads the files while this process opens them
+            worker.preload([str(r.path) for r in to_open])
         opened = open_instances(worker, config, to_open, cache, summary)
         if chains:
             noise.calibrate(worker, out, "solve", "before")
@@ -543,6 +546,27 @@ def run_solve(config: SolveConfig) -> RunSummary:
 
 
 Opened = dict[str, tuple[_Instance, reference_cache.CachedReference]]
+
+
+def precompute_references(config: SolveConfig) -> int:
+    """Solve and cache the reference of every instance of ``config``; time nothing.
+
+    ``qpbench all`` calls it while numba still compiles the neural kernels, so its
+    workers do not load them. Returns the number of instances opened.
+    """
+    config.validate()
+    summary = RunSummary(out=config.out)
+    refs = _find_instances(config, summary)
+    with Worker(warm=False) as worker:
+        found = []
+        manifests: dict[Path, dict[str, str]] = {}
+        for r in refs:
+            try:
+                found.append(_open(r, manifests, None, config.tau))
+            except InstanceError:
+                continue  # named by the run that uses it
+        compute_references(worker, found, config, warm=False)
+    return len(found)
 
 
 def open_instances(
@@ -572,12 +596,16 @@ def open_instances(
 
 
 def compute_references(
-    worker: Worker, found: list[tuple[_Instance, Any]], config: SolveConfig
+    worker: Worker,
+    found: list[tuple[_Instance, Any]],
+    config: SolveConfig,
+    warm: bool = True,
 ) -> dict[str, reference_cache.CachedReference]:
     """The reference of each instance: from the cache, else solved and cached.
 
     Nothing is timed yet, so the missing ones are solved on every core: ``worker``
-    and one more worker process per further core, each driven by a thread.
+    and one more worker process per further core, each driven by a thread
+    (``warm``: those load the neural kernels as they start, as ``worker`` did).
     """
     import os
     import threading
@@ -595,7 +623,7 @@ def compute_references(
     if not missing:
         return references
     n_workers = max(1, min(os.cpu_count() or 1, len(missing) // 8, 4))
-    workers = [worker] + [Worker() for _ in range(n_workers - 1)]
+    workers = [worker] + [Worker(warm=warm) for _ in range(n_workers - 1)]
     lock = threading.Lock()
     failures: list[BaseException] = []
 

@@ -209,6 +209,21 @@ def _child_reference(payload: tuple[str, float], watchdog: Any) -> dict[str, Any
     }
 
 
+def _child_preload(paths: list[str], watchdog: Any) -> int:
+    """Read instance files into the child's cache; a file that fails is left to the chain."""
+    from qpbench.bench.chains import _load
+
+    loaded = 0
+    for i, path in enumerate(paths):
+        arm(watchdog, STARTUP_TIMEOUT, i)
+        try:
+            _load(path, sparse=False)
+            loaded += 1
+        except Exception:
+            continue
+    return loaded
+
+
 def arm(watchdog: Any, seconds: float, index: int) -> None:
     """Tell the parent that the child is busy with step ``index`` for at most ``seconds``.
 
@@ -221,8 +236,8 @@ def arm(watchdog: Any, seconds: float, index: int) -> None:
     watchdog[0] = time.monotonic() + seconds
 
 
-def _child_main(conn: Connection, watchdog: Any) -> None:
-    """Entry point of the worker process."""
+def _child_main(conn: Connection, watchdog: Any, warm: bool = True) -> None:
+    """Entry point of the worker process (``warm``: load the neural kernels first)."""
     start_solver_child()  # dies with the parent, ignores SIGINT/SIGTERM, stdout to /dev/null
     warnings.simplefilter("ignore")
     logging.disable(logging.WARNING)
@@ -231,7 +246,8 @@ def _child_main(conn: Connection, watchdog: Any) -> None:
 
     register_solvers()
     register_mpc_solvers()  # hpipm, qpoases, if casadi is installed
-    warm_up()  # compile rnn/dnn now, inside the startup limit, not in a timed call
+    if warm:
+        warm_up()  # compile rnn/dnn now, inside the startup limit, not in a timed call
     conn.send(("ready", list(qpsolvers.available_solvers)))
     functions: dict[str, Callable[..., Any]] = {}  # resolved solve functions
     while True:
@@ -249,10 +265,12 @@ def _child_main(conn: Connection, watchdog: Any) -> None:
                 result: Any = child_chain(conn, watchdog, payload, functions)
             elif kind == "reference":
                 result = _child_reference(payload, watchdog)
+            elif kind == "preload":
+                result = _child_preload(payload, watchdog)
             elif kind == "calibrate":
-                from qpbench.bench.noise import child_calibrate
+                from qpbench.noise import time_workload
 
-                result = child_calibrate(watchdog, payload)
+                result = time_workload(payload, lambda i: arm(watchdog, 10.0, i))
             else:
                 raise ValueError(f"unknown task kind {kind!r}")
         except Exception as exc:
@@ -304,7 +322,11 @@ class Worker:
     shared memory (``[deadline, step, seconds]``, set by :func:`arm`).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, warm: bool = True) -> None:
+        """``warm``: the child loads (or compiles) the neural kernels when it starts;
+        False for a worker that only computes references."""
+        self._warm = warm
+        self._pending: str | None = None  # a task sent without waiting for its answer
         self._ctx = mp.get_context("spawn")
         self._proc: Any = None
         self._conn: Connection | None = None
@@ -323,7 +345,9 @@ class Worker:
 
         parent_conn, child_conn = self._ctx.Pipe()
         self._watchdog = self._ctx.RawArray("d", 3)
-        proc = self._ctx.Process(target=_child_main, args=(child_conn, self._watchdog), daemon=True)
+        proc = self._ctx.Process(
+            target=_child_main, args=(child_conn, self._watchdog, self._warm), daemon=True
+        )
         try:
             proc.start()
         except Exception as exc:  # e.g. a script without a __main__ guard under spawn
@@ -341,6 +365,7 @@ class Worker:
         self.available = payload
 
     def _kill(self) -> None:
+        self._pending = None
         if self._proc is not None:
             if self._proc.is_alive():
                 self._proc.kill()
@@ -418,6 +443,7 @@ class Worker:
         what: str,
         on_steps: Callable[[list[Any]], None] | None = None,
     ) -> Any:
+        self._finish_pending()
         self.ensure_started()
         assert self._conn is not None
         self._watchdog[0] = 0.0
@@ -434,6 +460,31 @@ class Worker:
             else:
                 raise WorkerDiedError("crashed", f"unexpected message {tag!r}")
 
+    def preload(self, paths: list[str]) -> None:
+        """Start reading ``paths`` into the child's instance cache, and return at once.
+
+        The parent opens the same files meanwhile; the next task waits for the end
+        of the preload. Nothing is timed during it.
+        """
+        self.ensure_started()
+        assert self._conn is not None
+        self._watchdog[0] = 0.0
+        self._conn.send(("preload", paths))
+        self._pending = "reading instance files"
+
+    def _finish_pending(self) -> None:
+        """Wait for the answer of a task sent by :meth:`preload`; a death is left to
+        the next task, which restarts the child."""
+        what, self._pending = self._pending, None
+        if what is None or self._proc is None:
+            return
+        fallback = time.monotonic() + STARTUP_TIMEOUT
+        try:
+            while self._wait_message(fallback, what)[0] not in ("result", "error"):
+                pass
+        except WorkerDiedError as exc:
+            logger.info("worker lost while %s: %s", what, exc.message)
+
     def run_chain_task(self, task: Any, on_steps: Callable[[list[Any]], None]) -> Any:
         """Run a :class:`~qpbench.bench.chains.ChainTask`; ``on_steps`` gets its batches.
 
@@ -446,7 +497,7 @@ class Worker:
         return self._run("chain", task, f"running a {task.solver} chain", on_steps)
 
     def calibrate(self, calls: int) -> list[float]:
-        """Times of ``calls`` runs of the noise-floor workload (:mod:`qpbench.bench.noise`) [s]."""
+        """Times of ``calls`` runs of the noise-floor workload (:mod:`qpbench.noise`) [s]."""
         return self._run("calibrate", calls, "timing the noise-floor workload")
 
     def solve(self, task: SolveTask) -> SolveOutcome:

@@ -16,6 +16,7 @@ import json
 import logging
 import math
 import multiprocessing
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -24,6 +25,7 @@ from typing import Any
 
 import pandas as pd
 
+from qpbench import noise
 from qpbench.errors import QPBenchError
 from qpbench.fileio import FolderLock, write_atomic
 from qpbench.loop.metrics import LoopMetrics
@@ -402,10 +404,40 @@ def _compare_locked(
     table = read_summary(out)
     done = set(zip(table.scenario, table.config, strict=True)) if len(table) else set()
     todo = [(s, c) for s in scenarios for c in configs if force or (s.name, c.name) not in done]
+    side = _side_by_side(cluster, workers, len(todo))
+    if side:
+        noise.calibrate_side_by_side(out, "loop", "before", side)
     if cluster is not None:
         from qpbench.loop.distributed import compare_on_cluster
 
-        return compare_on_cluster(table, todo, out, time_limit, stop, cluster, workers, progress)
+        table = compare_on_cluster(table, todo, out, time_limit, stop, cluster, workers, progress)
+    else:
+        table = _compare_here(table, todo, out, time_limit, stop, progress)
+    if side:
+        noise.calibrate_side_by_side(out, "loop", "after", side)
+    return table
+
+
+def _side_by_side(cluster: str | None, workers: int | None, runs: int) -> int:
+    """Closed-loop runs timed at once on this host (0: none, or not known here)."""
+    if not runs:
+        return 0
+    if cluster is None:
+        return 1
+    if cluster == "local":
+        return min(workers or 1, os.cpu_count() or 1, runs)
+    return 0  # remote workers: their hosts' load is not seen from here
+
+
+def _compare_here(
+    table: pd.DataFrame,
+    todo: list[tuple[Scenario, LoopConfig]],
+    out: Path,
+    time_limit: float,
+    stop: float | None,
+    progress: bool,
+) -> pd.DataFrame:
+    """The runs ``todo`` one after the other, each in a child of this process."""
     from tqdm import tqdm
 
     bar = tqdm(todo, desc="closed loop", unit="run", disable=not progress)

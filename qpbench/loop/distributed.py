@@ -9,14 +9,16 @@ beside the summary, and the summary after every finished run, so an
 interrupted comparison keeps what it finished and a rerun skips it.
 
 A run whose Dask worker dies is rerun by the scheduler; after
-:data:`qpbench.cluster.ALLOWED_FAILURES` deaths it is a ``crashed`` row.
+:data:`qpbench.cluster.ALLOWED_FAILURES` deaths the comparison stops with a
+:class:`~qpbench.errors.RunError` (exit status 1), the runs finished before it
+kept. A solver that crashes or hangs inside its run is still a row
+(``crashed``/``timeout``, from :func:`~qpbench.loop.compare.run_config`).
 Scenarios travel with the task (they need not be files on the workers).
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -26,6 +28,7 @@ from typing import Any
 import pandas as pd
 
 from qpbench import cluster as dask_cluster
+from qpbench.errors import RunError
 from qpbench.fileio import write_atomic
 from qpbench.loop.compare import (
     LOOP_DIR,
@@ -79,24 +82,11 @@ def loop_task(
     return LoopRun(row, record)
 
 
-def lost_run(scenario: Scenario, config: LoopConfig, reason: str) -> LoopRun:
-    """The ``crashed`` row of a run that never came back from the cluster."""
-    import json
-
-    row = {
-        "scenario": scenario.name,
-        "scheme": scenario.scheme,
-        "config": config.name,
-        "solver": config.solver,
-        "settings": json.dumps(config.settings(scenario), sort_keys=True),
-        "formulation": config.formulation,
-        "status": "crashed",
-        "complete": False,
-        "disturbance_time": scenario.disturbance.time if scenario.disturbance else math.nan,
-        "record": "",
-        "error": reason,
-    }
-    return LoopRun(row, "")
+def lost_run_error(what: str, error: BaseException) -> RunError:
+    """The error of the run when a task never came back from the cluster (its Dask
+    workers kept dying): an infrastructure failure, not a row. The runs finished
+    before it are stored; a rerun computes the rest."""
+    return RunError(f"{what}: a run was lost on the cluster ({type(error).__name__}: {error})")
 
 
 def write_record(folder: Path, run: LoopRun) -> None:
@@ -143,11 +133,8 @@ def compare_on_cluster(
         for done in dask_cluster.map_tasks(cluster, workers, "qpbench-loop", loop_task, tasks):
             scenario, config = done.key
             if done.error is not None:
-                run = lost_run(
-                    scenario, config, f"lost on the cluster: {type(done.error).__name__}"
-                )
-            else:
-                run = done.result
+                raise lost_run_error(f"qpbench loop {scenario.name} / {config.name}", done.error)
+            run = done.result
             write_record(out / LOOP_DIR / scenario.name, run)
             keep = ~((table.scenario == scenario.name) & (table.config == config.name))
             table = pd.concat([table[keep], pd.DataFrame([run.row])], ignore_index=True)

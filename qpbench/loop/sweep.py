@@ -53,7 +53,7 @@ from qpbench import cluster as dask_cluster
 from qpbench.errors import QPBenchError, ScenarioError
 from qpbench.fileio import FolderLock, write_atomic
 from qpbench.loop.compare import CONFIGS, RUN_TIME_LIMIT
-from qpbench.loop.distributed import LoopRun, loop_task, lost_run, write_record
+from qpbench.loop.distributed import LoopRun, loop_task, lost_run_error, write_record
 from qpbench.model.scenario import Scenario, scenario_from_dict
 from qpbench.versions import record_run
 
@@ -493,10 +493,8 @@ def _run_locked(
         for done_task in runs:
             point, name = done_task.key
             if done_task.error is not None:
-                reason = f"lost on the cluster: {type(done_task.error).__name__}"
-                run = lost_run(point.scenario, CONFIGS[name], reason)
-            else:
-                run = done_task.result
+                raise lost_run_error(f"qpbench sweep {point.name} / {name}", done_task.error)
+            run = done_task.result
             write_record(folder / RECORDS / point.name, run)
             row = summary_row(sweep, point, run)
             keep = ~((table.point == point.name) & (table.config == name))

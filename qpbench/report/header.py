@@ -33,13 +33,13 @@ def cpu_info() -> str:
 
 
 def describe_noise(dirs: Sequence[Path]) -> tuple[str, list[str]]:
-    """The noise floor of the runs in ``dirs`` (:mod:`qpbench.bench.noise`), and warnings.
+    """The noise floor of the runs in ``dirs`` (:mod:`qpbench.noise`), and warnings.
 
     One clause per stage and moment: the workload's median and p99 [µs] and how
     many timed processes ran side by side; a warning names every calibration
-    whose p99/median is above :data:`~qpbench.bench.noise.NOISY_RATIO`.
+    whose p99/median is above :data:`~qpbench.noise.NOISY_RATIO`.
     """
-    from qpbench.bench import noise
+    from qpbench import noise
 
     clauses, warnings = [], []
     for d in dirs:

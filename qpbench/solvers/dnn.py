@@ -240,8 +240,11 @@ class DualNetwork:
 
 
 def _converged(
-    qp: DenseQP, net: DualNetwork, z: np.ndarray, st: DNNSettings
+    qp: DenseQP, net: DualNetwork, z: np.ndarray, st: DNNSettings, started: float
 ) -> tuple[np.ndarray, str, int, float]:
+    """Euler steps of the network until converged; ``started`` is the call's start
+    (``time.perf_counter()`` [s]), from which ``time_limit`` counts, so that the
+    network's set-up (the dual matrix and its largest eigenvalue) is inside it."""
     lmax = float(np.linalg.eigvalsh(net.H)[-1]) if net.H.size else 0.0
     beta = min(1.0, 1.0 / lmax) if lmax > 0 else 1.0
     tol = st.eps_abs
@@ -249,7 +252,7 @@ def _converged(
         tol += st.eps_rel * max(
             1.0, *(float(np.max(np.abs(v), initial=0.0)) for v in (qp.q, qp.b, qp.h))
         )
-    deadline = None if st.time_limit is None else time.perf_counter() + st.time_limit
+    deadline = None if st.time_limit is None else started + st.time_limit
     H, c = net.H, net.c
     it = 0
     status = "max_iter"
@@ -344,7 +347,7 @@ def dnn_solve_problem(
         net = DualNetwork.build(net_qp)
         t_build = time.perf_counter()
         if st.mode == "converged":
-            z, status, iters, pseudo_time = _converged(net_qp, net, z, st)
+            z, status, iters, pseudo_time = _converged(net_qp, net, z, st, t_start)
         else:
             z, status, iters, pseudo_time = _realtime(net, z, st)
         x, lam = net.output(z)

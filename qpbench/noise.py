@@ -1,7 +1,8 @@
 """The noise floor of a run: a fixed workload timed under the timing protocol.
 
 Before and after each timed stage (the chains of ``qpbench solve``, the problems
-of ``qpbench beyond``), the worker process that runs the solvers times
+of ``qpbench beyond``, the runs of ``qpbench loop``), each process that runs the
+solvers (or one like it, for the closed-loop runs) times
 :data:`CALLS` back-to-back calls of one fixed workload: a dense Cholesky
 factorization of an 84×84 positive definite matrix plus a 588×84 matrix-vector
 product, the arithmetic of one Newton step of the RNN at experiment size. Its
@@ -21,6 +22,7 @@ import json
 import logging
 import os
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -46,25 +48,19 @@ def _workload_data() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return p, g, rng.standard_normal(N_VARIABLES)
 
 
-def time_workload(calls: int, watchdog: Any = None) -> list[float]:
-    """Times of ``calls`` back-to-back runs of the workload [s]."""
-    from qpbench.bench.worker import arm
-
+def time_workload(calls: int, before_call: Callable[[int], None] | None = None) -> list[float]:
+    """Times of ``calls`` back-to-back runs of the workload [s]; ``before_call(i)``
+    runs untimed before call ``i`` (a worker arms its watchdog there)."""
     p, g, x = _workload_data()
     times = []
     for i in range(calls):
-        if watchdog is not None:
-            arm(watchdog, 10.0, i)
+        if before_call is not None:
+            before_call(i)
         start = time.perf_counter()
         np.linalg.cholesky(p)
         g @ x
         times.append(time.perf_counter() - start)
     return times
-
-
-def child_calibrate(watchdog: Any, calls: int) -> list[float]:
-    """The worker process's side of :meth:`~qpbench.bench.worker.Worker.calibrate`."""
-    return time_workload(calls, watchdog)
 
 
 def summarize(times: list[float]) -> dict[str, float]:
@@ -107,6 +103,46 @@ def calibrate(worker: Any, out: Path | str, stage: str, when: str, side_by_side:
         1e6 * entry["p99"],
     )
     return entry
+
+
+def _forked_workload(conn: Any, calls: int) -> None:
+    """Child of :func:`calibrate_side_by_side`: time the workload, send the times."""
+    try:
+        conn.send(time_workload(calls))
+    finally:
+        conn.close()
+
+
+def calibrate_side_by_side(out: Path | str, stage: str, when: str, processes: int) -> None:
+    """Time the workload in ``processes`` forked children at once and record each.
+
+    For a stage whose timed processes are children of this one, run side by side
+    (the closed-loop runs): the children start together, as those runs do.
+    """
+    import multiprocessing
+
+    context = multiprocessing.get_context("fork")
+    children = []
+    for _ in range(processes):
+        parent_end, child_end = context.Pipe(duplex=False)
+        child = context.Process(target=_forked_workload, args=(child_end, CALLS), daemon=True)
+        child.start()
+        child_end.close()
+        children.append((child, parent_end))
+    try:
+        for child, conn in children:
+            if conn.poll(60.0):
+                entry = record(out, stage, when, conn.recv(), processes)
+                logger.info("noise floor %s %s: median %.1f us", stage, when, 1e6 * entry["median"])
+            child.join(5.0)
+    except (EOFError, OSError) as exc:  # a child that died: no calibration, not a failure
+        logger.warning("noise floor %s %s not measured: %s", stage, when, exc)
+    finally:
+        for child, conn in children:
+            if child.is_alive():
+                child.kill()
+            child.join()
+            conn.close()
 
 
 def read_noise(out: Path | str) -> list[dict[str, Any]]:
