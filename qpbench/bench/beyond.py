@@ -51,7 +51,7 @@ from qpbench.bench.beyond_results import (
     run_commands,
 )
 from qpbench.bench.runner import RunSummary, SolverChoice, resolve_solvers, split_list
-from qpbench.bench.worker import SolveTask, Worker
+from qpbench.bench.worker import SolveTask, Worker, drive_workers
 from qpbench.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, QPBenchError, RunError, one_line
 from qpbench.instances.dense_sets import DENSE_DIR, count_constraints, load_dense_set
 from qpbench.solvers import kkt
@@ -424,22 +424,11 @@ def _run_jobs(
     jobs: queue.Queue, config: BeyondConfig, store: BeyondStore, summary: BeyondSummary, bar: Any
 ) -> None:
     """Drain ``jobs`` with ``config.workers`` threads, each driving its own worker process."""
-    stop = threading.Event()
     count_lock = threading.Lock()
     # never more timed solver processes than cores: they would time the load
     n_workers = min(config.workers, max(jobs.qsize(), 1), os.cpu_count() or 1)
-    workers = [Worker() for _ in range(n_workers)]
 
-    failures: list[BaseException] = []
-
-    def drain(worker: Worker) -> None:
-        try:
-            _drain(worker)
-        except BaseException as exc:  # e.g. a full disk: stop everybody, raise it below
-            failures.append(exc)
-            stop.set()
-
-    def _drain(worker: Worker) -> None:
+    def drain(worker: Worker, stop: threading.Event) -> None:
         worker.ensure_started()
         noise.calibrate(worker, config.out, "beyond", "before", n_workers)
         while not stop.is_set():
@@ -457,22 +446,11 @@ def _run_jobs(
                 with count_lock:
                     _record(store, summary, bar, row)
 
-    threads = [threading.Thread(target=drain, args=(w,), daemon=True) for w in workers]
+    workers = [Worker() for _ in range(n_workers)]
     try:
-        for t in threads:
-            t.start()
-        while any(t.is_alive() for t in threads):
-            for t in threads:
-                t.join(0.2)
+        drive_workers(workers, drain, kill=True)
     except KeyboardInterrupt:
         summary.interrupted = True
-        stop.set()
-        for w in workers:
-            w.kill()  # a solve in flight comes back as crashed, and is not recorded
-        for t in threads:
-            t.join(10.0)
     finally:
         for w in workers:
             w.close()
-    if failures:
-        raise failures[0]

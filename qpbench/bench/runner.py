@@ -69,6 +69,7 @@ from qpbench.bench.worker import (
     Worker,
     WorkerDiedError,
     _load_function,
+    drive_workers,
     split_spec,
 )
 from qpbench.errors import (
@@ -623,40 +624,24 @@ def compute_references(
     if not missing:
         return references
     n_workers = max(1, min(os.cpu_count() or 1, len(missing) // 8, 4))
-    workers = [worker] + [Worker(warm=warm) for _ in range(n_workers - 1)]
     lock = threading.Lock()
-    failures: list[BaseException] = []
 
-    def drain(w: Worker) -> None:
-        try:
-            while True:
-                with lock:
-                    if not missing or failures:
-                        return
-                    inst, problem = missing.pop()
-                ref = _reference(w, inst, problem, config.out, config.reference_time_limit)
-                with lock:
-                    references[inst.ref.name] = ref
-        except BaseException as exc:  # e.g. a worker that cannot start: stop all
-            failures.append(exc)
+    def drain(w: Worker, stop: threading.Event) -> None:
+        while True:
+            with lock:
+                if not missing or stop.is_set():
+                    return
+                inst, problem = missing.pop()
+            ref = _reference(w, inst, problem, config.out, config.reference_time_limit)
+            with lock:
+                references[inst.ref.name] = ref
 
-    threads = [threading.Thread(target=drain, args=(w,), daemon=True) for w in workers]
-    try:
-        for t in threads:
-            t.start()
-        while any(t.is_alive() for t in threads):
-            for t in threads:
-                t.join(0.2)
-    except KeyboardInterrupt:
-        failures.append(KeyboardInterrupt())
-        for t in threads:
-            t.join(5.0)
-        raise
+    extra = [Worker(warm=warm) for _ in range(n_workers - 1)]
+    try:  # not killed on Ctrl-C: a killed reference solve would be cached as a failure
+        drive_workers([worker, *extra], drain, kill=False)
     finally:
-        for w in workers[1:]:
+        for w in extra:
             w.close()
-    if failures:
-        raise failures[0]
     return references
 
 

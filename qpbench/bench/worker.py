@@ -35,6 +35,7 @@ import logging
 import multiprocessing as mp
 import signal
 import statistics
+import threading
 import time
 import traceback
 import warnings
@@ -515,3 +516,43 @@ class Worker:
             If the reference solve crashed, hung or raised.
         """
         return self._run("reference", (path, time_limit), "computing a reference")
+
+
+def drive_workers(
+    workers: list[Worker], work: Callable[[Worker, threading.Event], None], kill: bool
+) -> None:
+    """Run ``work(worker, stop)`` for each worker, one thread each, until all return.
+
+    The first exception of a thread (for example a full disk) sets ``stop`` for
+    the others and is raised here once they have returned. On Ctrl-C, ``stop`` is
+    set, the workers are killed if ``kill`` (a call in flight then comes back as
+    ``crashed``, which ``work`` must not record once ``stop`` is set), the threads
+    are joined and the KeyboardInterrupt is raised. The caller closes the workers.
+    """
+    stop = threading.Event()
+    failures: list[BaseException] = []
+
+    def run(worker: Worker) -> None:
+        try:
+            work(worker, stop)
+        except BaseException as exc:
+            failures.append(exc)
+            stop.set()
+
+    threads = [threading.Thread(target=run, args=(w,), daemon=True) for w in workers]
+    try:
+        for t in threads:
+            t.start()
+        while any(t.is_alive() for t in threads):
+            for t in threads:
+                t.join(0.2)
+    except KeyboardInterrupt:
+        stop.set()
+        if kill:
+            for w in workers:
+                w.kill()
+        for t in threads:
+            t.join(10.0)
+        raise
+    if failures:
+        raise failures[0]
