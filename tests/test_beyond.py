@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import hashlib
 from dataclasses import replace
 from pathlib import Path
@@ -12,7 +11,8 @@ import pytest
 import scipy.io as spio
 
 from qpbench.bench.beyond import BeyondConfig, run_beyond
-from qpbench.bench.beyond_results import COLUMNS, read_results
+from qpbench.bench.beyond_results import read_results
+from qpbench.bench.results import ResultsStore, load_results
 from qpbench.errors import QPBenchError
 from qpbench.instances.dense_sets import DENSE_DIR, load_dense_set, read_mat_problem
 from qpbench.report.beyond import section_beyond
@@ -66,11 +66,6 @@ def test_committed_subset_is_the_listed_62() -> None:
     assert sorted(f"{name}.mat" for name in names) == sorted(listed)
 
 
-def _csv_rows(path: Path) -> list[dict[str, str]]:
-    with path.open() as f:
-        return list(csv.DictReader(f))
-
-
 @pytest.mark.slow
 def test_runner_records_failures_and_resumes(tmp_path: Path) -> None:
     module = tmp_path / "sleepy.py"
@@ -85,20 +80,24 @@ def test_runner_records_failures_and_resumes(tmp_path: Path) -> None:
     )
     summary = run_beyond(config)
     assert summary.exit_status == 0 and summary.problems == 3
-    path = tmp_path / "res" / "beyond" / "results.csv"
-    df = read_results(path)
+    folder = tmp_path / "res" / "beyond"
+    df = read_results(folder)
     assert len(df) == 6 and set(df.problem) == {"HS21", "TAME", "QPTEST"}
     slow = df[df.solver == "sleepy"]
     assert (slow.status == "timeout").all() and not slow.success.any()  # recorded, not dropped
     assert (df[df.solver == "daqp"].success).all()
     assert (df.success_tol == 1e-9).all() and (df.time_limit == 0.5).all()
+    # the rows are those of qpbench solve: same store, same row function, same columns
+    rows = load_results(folder)
+    assert set(rows.start) == {"cold"} and set(rows.scenario) == {"maros_meszaros_dense"}
+    assert not np.isfinite(rows.x_error).any() and rows.deadline_miss.isna().all()
 
     again = run_beyond(config)  # nothing left to do
     assert sum(again.new_rows.values()) == 0 and again.present_rows == 6
-    assert len(_csv_rows(path)) == 6
+    assert len(read_results(folder)) == 6
 
-    with path.open("a") as f:
-        f.write("HS21,daqp,mid,2,0,1,1e-06")  # a row cut short by a kill
+    with (folder / "journal.jsonl").open("a") as f:
+        f.write('{"instance": "maros_meszaros_dense/HS21", "solver": "da')  # cut by a kill
     more = run_beyond(
         BeyondConfig(
             out=config.out, only=config.only, levels=("high", "mid"), solvers=("daqp",),
@@ -106,57 +105,56 @@ def test_runner_records_failures_and_resumes(tmp_path: Path) -> None:
         )
     )  # fmt: skip
     assert sum(more.new_rows.values()) == 3 and more.present_rows == 3
-    rows = _csv_rows(path)
-    keys = [(r["problem"], r["solver"], r["level"]) for r in rows]
+    df = read_results(folder)
+    keys = list(zip(df.problem, df.solver, df.level, strict=True))
     assert len(keys) == len(set(keys)) == 9
 
     # every run into the folder is listed, and the report says its rows mix runs
     from qpbench.bench.beyond_results import read_meta
 
-    assert len(read_meta(path.parent)["commands"]) == 3
+    assert len(read_meta(folder)["commands"]) == 3
     text, _ = section_beyond([tmp_path / "res"], tmp_path / "rep", False)
     assert "Produced by 3 runs into one folder" in text and "different times" in text
 
     # rows at another time limit are not resumed as if they were comparable
     with pytest.raises(QPBenchError, match=r"time limit of 0\.5 s, not 2 s"):
         run_beyond(replace(config, time_limit=2.0))
-    assert len(_csv_rows(path)) == 9  # nothing lost
+    assert len(read_results(folder)) == 9  # nothing lost
     from qpbench.versions import read_runs
 
     assert len(read_runs(tmp_path / "res")) == 3  # and the refused run is not recorded
 
 
-def _synthetic(path: Path) -> None:
-    path.parent.mkdir(parents=True)
-    rows = []
-    # (solver, level, problem, status, success, runtime)
-    for solver, level, problem, status, success, runtime in [
-        ("rnn", "low", "P1", "solved", True, 1.0),
-        ("rnn", "low", "P2", "solved", False, 2.0),  # inaccurate
-        ("dnn", "low", "P1", "timeout", False, None),
-        ("dnn", "low", "P2", "timeout", False, 10.2),
-        ("osqp", "low", "P1", "solved", True, 1.0),
-        ("osqp", "low", "P2", "solved", True, 3.0),
-        ("osqp", "high", "P1", "error", False, None),
-        ("osqp", "high", "P2", "solved", True, 0.5),
-    ]:
-        row = dict.fromkeys(COLUMNS, "")
-        row.update(
-            problem=problem, solver=solver, level=level, n=3, n_eq=1, n_ineq=2,
-            success_tol=1e-3 if level == "low" else 1e-9, time_limit=10.0, status=status,
-            found=status == "solved", success=success, runtime="" if runtime is None else runtime,
-        )  # fmt: skip
-        rows.append(row)
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(COLUMNS))
-        writer.writeheader()
-        writer.writerows(rows)
+def _synthetic(folder: Path) -> None:
+    """A small beyond table, written as qpbench beyond writes it."""
+    with ResultsStore(folder, "qpbench beyond") as store:
+        # (solver, level, problem, status, success, runtime)
+        for solver, level, problem, status, success, runtime in [
+            ("rnn", "low", "P1", "solved", True, 1.0),
+            ("rnn", "low", "P2", "solved", False, 2.0),  # inaccurate
+            ("dnn", "low", "P1", "timeout", False, None),
+            ("dnn", "low", "P2", "timeout", False, 10.2),
+            ("osqp", "low", "P1", "solved", True, 1.0),
+            ("osqp", "low", "P2", "solved", True, 3.0),
+            ("osqp", "high", "P1", "error", False, None),
+            ("osqp", "high", "P2", "solved", True, 0.5),
+        ]:
+            store.append(
+                {
+                    "instance": f"maros_meszaros_dense/{problem}",
+                    "scenario": "maros_meszaros_dense", "step": 0, "n": 3, "n_eq": 1,
+                    "n_ineq": 2, "solver": solver, "settings": level, "start": "cold",
+                    "found": status == "solved", "status": status, "runtime": runtime,
+                    "success": success, "success_tol": 1e-3 if level == "low" else 1e-9,
+                    "time_limit": 10.0,
+                }
+            )  # fmt: skip
 
 
 def test_report_section_from_a_small_table(tmp_path: Path) -> None:
-    _synthetic(tmp_path / "res" / "beyond" / "results.csv")
+    _synthetic(tmp_path / "res" / "beyond")
     text, read = section_beyond([tmp_path / "res"], tmp_path / "rep", with_figures=True)
-    assert len(read) == 1 and read[0][0].endswith("results.csv")
+    assert len(read) == 1 and read[0][0].endswith("results.parquet")
     summary = text[: text.index("**Failures by status")].splitlines()
     lines = {line.split("|")[1].strip(): line for line in summary if line.startswith("|")}
     # osqp at low: shgeom of 1 s and 3 s with shift 10 s = sqrt(11 * 13) - 10 = 1.96 s, the best

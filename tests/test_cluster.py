@@ -234,7 +234,7 @@ def test_beyond_on_the_cluster_gives_the_serial_rows(
     for name, cluster in (("serial", None), ("dask", local_cluster.address)):
         config = replace(base, out=tmp_path / name, cluster=cluster, progress=False)
         assert run_beyond(config).exit_status == 0
-        df = read_results(tmp_path / name / "beyond" / "results.csv")
+        df = read_results(tmp_path / name / "beyond")
         tables.append(df[cols].sort_values(cols[:3]).reset_index(drop=True))
     assert len(tables[0]) == 2 * 2 * 3
     pd.testing.assert_frame_equal(tables[0], tables[1])

@@ -126,7 +126,7 @@ def test_misbehaving_solvers_get_the_same_status_on_every_path(tmp_path: Path, b
         )
     )
     assert summary.exit_status == 0
-    rows = read_results(tmp_path / "beyond" / "beyond" / "results.csv")
+    rows = read_results(tmp_path / "beyond" / "beyond")
     beyond = {name: set(rows[rows.solver == name].status) for name in EXPECTED}
     expected = {name: {status} for name, status in EXPECTED.items()}
     assert serial == expected

@@ -14,10 +14,12 @@ status ``solved`` and the primal residual, dual residual and duality gap
 (:mod:`qpbench.solvers.kkt`, qpsolvers' definitions) all ≤ the level's ε.
 The options are the table's at each level, plus :data:`ITERATION_CAPS` for rnn
 and dnn (their default caps are sized for the RHC loop; here the time limit
-binds instead, as for the solvers that have their own time limit). Rows go to
-``OUT/beyond/results.csv`` (:mod:`.beyond_results`) as they finish; a rerun
-resumes. ``workers`` worker processes run side by side, one problem each at a
-time (each times its own solves: on a loaded machine they slow each other).
+binds instead, as for the solvers that have their own time limit). Each row is
+built by the one row function of ``qpbench solve`` (:func:`.rows.make_row`) and
+goes to ``OUT/beyond/results.parquet`` (:mod:`.beyond_results`: the solve
+results' store and format) as it finishes; a rerun resumes. ``workers`` worker
+processes run side by side, one problem each at a time (each times its own
+solves: on a loaded machine they slow each other).
 With ``cluster`` (``local`` or a Dask scheduler address, :mod:`qpbench.cluster`)
 each problem's solves are one Dask task instead, in the worker process of a Dask
 worker; the client writes the rows as tasks finish. The problem files are read on
@@ -27,6 +29,7 @@ the workers, at the client's path (a shared folder or the same checkout).
 from __future__ import annotations
 
 import logging
+import math
 import os
 import queue
 import threading
@@ -34,7 +37,6 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -46,15 +48,20 @@ from qpbench.bench import validity
 from qpbench.bench.beyond_results import (
     BEYOND_DIR,
     RESULTS_FILE,
-    BeyondStore,
+    SET_NAME,
+    instance_name,
     read_meta,
     run_commands,
+    write_meta,
 )
+from qpbench.bench.reference_cache import CachedReference
+from qpbench.bench.results import ResultsStore
+from qpbench.bench.rows import Instance, make_row
 from qpbench.bench.runner import RunSummary, SolverChoice, resolve_solvers, split_list
 from qpbench.bench.worker import SolveTask, Worker, drive_workers
-from qpbench.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, QPBenchError, RunError, one_line
+from qpbench.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, QPBenchError, RunError
+from qpbench.instances import discovery
 from qpbench.instances.dense_sets import DENSE_DIR, count_constraints, load_dense_set
-from qpbench.solvers import kkt
 from qpbench.solvers.settings import LEVELS, SOLVERS, SettingsLevel, custom_solver_info
 from qpbench.versions import record_run
 
@@ -96,7 +103,7 @@ class BeyondConfig:
     problems
         Folder of ``.mat`` files (the dense filter is applied to it).
     out
-        Results directory; rows go to ``out/beyond/results.csv``.
+        Results directory; rows go to ``out/beyond/results.parquet``.
     levels
         Settings levels.
     solvers
@@ -273,34 +280,41 @@ def solve_problem_task(
     return rows
 
 
+#: The subset has no reference solutions: ``x_error`` is inf, ``reference_solver`` null.
+NO_REFERENCE = CachedReference(
+    x=None,
+    y=None,
+    z=None,
+    solver="",
+    residuals=(math.inf, math.inf, math.inf),
+    accepted=False,
+    note="the dense Maros-Meszaros subset has no reference solutions",
+)
+
+
+def _instance(p: _Problem) -> Instance:
+    """The subset problem as an instance of the results table (step 0, no τ)."""
+    ref = discovery.InstanceRef(
+        path=p.path,
+        name=instance_name(p.name),
+        scenario=SET_NAME,
+        step=0,
+        dump_dir=p.path.parent,
+        formulation="condensed",
+    )
+    return Instance(ref=ref, sha256="", n=p.n, n_eq=p.n_eq, n_ineq=p.n_ineq, tau=None)
+
+
 def _row(p: _Problem, solver: SolverChoice, level: str, task: SolveTask, outcome: Any) -> dict:
-    metrics = kkt.kkt_metrics(p.problem, outcome.x, outcome.y, outcome.z, None, outcome.z_box)
-    tol = LEVELS[level].success_tol
-    residuals = (metrics.primal_residual, metrics.dual_residual, metrics.duality_gap)
-    return {
-        "problem": p.name,
-        "solver": solver.name,
-        "level": level,
-        "n": p.n,
-        "n_eq": p.n_eq,
-        "n_ineq": p.n_ineq,
-        "success_tol": tol,
-        "time_limit": task.time_limit,
-        "status": outcome.status,
-        "found": bool(outcome.found),
-        "success": outcome.status == "solved" and max(residuals) <= tol,
-        "runtime": outcome.runtime,
-        "primal_residual": metrics.primal_residual,
-        "dual_residual": metrics.dual_residual,
-        "duality_gap": metrics.duality_gap,
-        "iterations": outcome.iterations,
-        "error": one_line(outcome.error) if outcome.error else None,
-        "finished_at": datetime.now(UTC).isoformat(timespec="seconds"),
-    }
+    """The results row: the one row function of ``qpbench solve``."""
+    return make_row(
+        p.problem, _instance(p), NO_REFERENCE, solver.name, level, "cold", outcome,
+        task.time_limit, repeats=1, warm_started=False,
+    )  # fmt: skip
 
 
 def run_beyond(config: BeyondConfig) -> BeyondSummary:
-    """Run the benchmark; rows go to ``config.out/beyond/results.csv``.
+    """Run the benchmark; rows go to ``config.out/beyond/results.parquet``.
 
     Raises
     ------
@@ -327,13 +341,14 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
     if not solvers:
         summary.nothing_to_run = True
         return summary
-    store = BeyondStore(folder)
+    store = ResultsStore(folder, "qpbench beyond")
     try:
-        other = sorted(t for t in store.time_limits if float(t) != config.time_limit)
+        stored = store.existing(["time_limit"])["time_limit"].dropna().unique()
+        other = sorted(f"{t:g}" for t in stored if float(t) != config.time_limit)
         if other:
             raise QPBenchError(
-                f"{store.path}: holds rows at a time limit of {', '.join(other)} s, not "
-                f"{config.time_limit:g} s; rerun with that --time-limit or another --out"
+                f"{store.parquet_path}: holds rows at a time limit of {', '.join(other)} s, "
+                f"not {config.time_limit:g} s; rerun with that --time-limit or another --out"
             )
         record_run(config.out, "qpbench beyond")  # a refused run records nothing
         earlier = read_meta(folder)
@@ -341,21 +356,23 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
         skipped.update(summary.skipped_solvers)
         for choice in solvers:  # it runs now
             skipped.pop(choice.name, None)
-        store.write_meta(
+        write_meta(
+            folder,
             {
                 "commands": [*run_commands(earlier), config.command()],
                 "problems": str(config.problems),
                 "time_limit": config.time_limit,
                 "workers": config.workers,
                 "skipped_solvers": sorted(skipped.items()),
-            }
+            },
         )
         jobs: queue.Queue[tuple[_Problem, list[tuple[SolverChoice, str]]]] = queue.Queue()
         n_tasks = 0
         # largest problems first: the slowest jobs start early, the workers end together
         for p in sorted(problems, key=lambda p: (-p.size, p.name)):
             wanted = [(s, lv) for s in solvers for lv in config.levels]
-            todo = [(s, lv) for s, lv in wanted if not store.has((p.name, s.name, lv))]
+            key = instance_name(p.name)
+            todo = [(s, lv) for s, lv in wanted if not store.has((key, s.name, lv, "cold"))]
             summary.present_rows += len(wanted) - len(todo)
             if todo:
                 jobs.put((p, todo))
@@ -378,19 +395,19 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
     return summary
 
 
-def _record(store: BeyondStore, summary: BeyondSummary, bar: Any, row: dict[str, Any]) -> None:
+def _record(store: ResultsStore, summary: BeyondSummary, bar: Any, row: dict[str, Any]) -> None:
     store.append(row)
     summary.new_rows[row["status"]] += 1
     bar.update(1)
     if row["status"] in ("error", "crashed", "timeout"):
         logger.info(
-            "%s %s %s: %s (%s)", row["problem"], row["solver"], row["level"], row["status"],
+            "%s %s %s: %s (%s)", row["instance"], row["solver"], row["settings"], row["status"],
             row["error"],
         )  # fmt: skip
 
 
 def _run_on_cluster(
-    jobs: queue.Queue, config: BeyondConfig, store: BeyondStore, summary: BeyondSummary, bar: Any
+    jobs: queue.Queue, config: BeyondConfig, store: ResultsStore, summary: BeyondSummary, bar: Any
 ) -> None:
     """Each job a Dask task (:func:`solve_problem_task`); rows written as tasks finish.
 
@@ -421,7 +438,7 @@ def _run_on_cluster(
 
 
 def _run_jobs(
-    jobs: queue.Queue, config: BeyondConfig, store: BeyondStore, summary: BeyondSummary, bar: Any
+    jobs: queue.Queue, config: BeyondConfig, store: ResultsStore, summary: BeyondSummary, bar: Any
 ) -> None:
     """Drain ``jobs`` with ``config.workers`` threads, each driving its own worker process."""
     count_lock = threading.Lock()

@@ -340,6 +340,8 @@ class ResultsStore:
     ----------
     out_dir
         Directory of ``results.parquet`` and ``journal.jsonl`` (created).
+    command
+        The command holding the lock (named to a second run that is refused).
 
     Raises
     ------
@@ -349,10 +351,10 @@ class ResultsStore:
         If the existing ``results.parquet`` is unreadable.
     """
 
-    def __init__(self, out_dir: Path | str) -> None:
+    def __init__(self, out_dir: Path | str, command: str = "qpbench solve") -> None:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self._lock = FolderLock(self.out_dir, "qpbench solve")
+        self._lock = FolderLock(self.out_dir, command)
         self.parquet_path = self.out_dir / RESULTS_FILE
         self.journal_path = self.out_dir / JOURNAL_FILE
         try:

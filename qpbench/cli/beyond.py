@@ -20,7 +20,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "beyond",
         help="the solvers beyond RHC: the dense Maros-Meszaros subset",
         description="Run every solver at every settings level on the dense subset of "
-        "Maros-Meszaros (62 problems); rows go to OUT/beyond/results.csv.",
+        "Maros-Meszaros (62 problems); rows go to OUT/beyond/results.parquet.",
     )
     add_results_options(p)
     p.add_argument(

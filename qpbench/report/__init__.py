@@ -6,7 +6,7 @@ Each RESULTS directory may hold
   ``qpbench solve`` (:mod:`qpbench.bench.results`);
 - ``loop/summary.csv`` and ``loop/<scenario>/<config>.csv``: the closed-loop
   comparison of ``qpbench loop`` (:mod:`qpbench.loop.compare`).
-- ``beyond/results.csv``: the dense Maros-Meszaros benchmark of ``qpbench
+- ``beyond/results.parquet``: the dense Maros-Meszaros benchmark of ``qpbench
   beyond`` (:mod:`qpbench.bench.beyond`), shown in the section "Beyond RHC"
   (:mod:`.beyond`).
 

@@ -1,4 +1,4 @@
-"""The report's "Beyond RHC" section: ``RESULTS/beyond/results.csv`` of ``qpbench beyond``.
+"""The report's "Beyond RHC" section: ``RESULTS/beyond/results.parquet`` of ``qpbench beyond``.
 
 Per solver (rnn, dnn, then the peers in the settings table's order): the
 success rate at each settings level, the shifted geometric mean of runtime
@@ -113,7 +113,7 @@ def _profile(df: pd.DataFrame, levels: list[str]) -> object:
 
 
 def find_results(dirs: Sequence[Path]) -> Path | None:
-    """The first ``DIR/beyond/results.csv`` under ``dirs`` (None if there is none)."""
+    """The first ``DIR/beyond/results.parquet`` under ``dirs`` (None if there is none)."""
     for d in dirs:
         path = Path(d) / BEYOND_DIR / RESULTS_FILE
         if path.is_file():
@@ -153,7 +153,7 @@ def section_beyond(
     Parameters
     ----------
     dirs
-        Results directories; the first with ``beyond/results.csv`` is used.
+        Results directories; the first with ``beyond/results.parquet`` is used.
     out
         Report directory (the figure goes to ``out/figures``).
     with_figures
@@ -161,10 +161,10 @@ def section_beyond(
     """
     head = "## Beyond RHC: dense Maros-Meszaros\n"
     path = find_results(dirs)
-    df = read_results(path) if path is not None else None
+    df = read_results(path.parent) if path is not None else None
     if df is None or df.empty:
         return (
-            head + "\nNo results (`beyond/results.csv`): run `qpbench beyond --out RESULTS` "
+            head + "\nNo results (`beyond/results.parquet`): run `qpbench beyond --out RESULTS` "
             "(or `qpbench all`) to fill this section.\n",
             [],
         )
