@@ -13,6 +13,7 @@ import qpsolvers.solvers
 
 from qpbench.loop.compare import CONFIGS, LoopConfig, compare, read_summary
 from qpbench.model.scenario import load_scenario
+from qpbench.noise import read_noise
 
 
 def segfault_solver(problem, initvals=None, verbose=False, **kwargs):
@@ -53,6 +54,9 @@ def test_rerun_skips_finished_runs(tmp_path):
     assert (tmp_path / "loop" / "fig1" / "quadprog.csv").stat().st_mtime_ns == stamp
     assert len(again) == len(first) == 1
     assert len(read_summary(tmp_path)) == 1
+    # the noise floor of the stage that ran (one process at a time), none for the rerun
+    floors = [(e["stage"], e["when"], e["side_by_side"]) for e in read_noise(tmp_path)]
+    assert floors == [("loop", "before", 1), ("loop", "after", 1)]
 
 
 def test_a_config_built_in_python_runs_in_the_child(tmp_path):
@@ -61,3 +65,23 @@ def test_a_config_built_in_python_runs_in_the_child(tmp_path):
     assert mine.name not in CONFIGS
     table = compare([load_scenario("fig1")], [mine], tmp_path, stop=0.05, progress=False)
     assert table.set_index("config").loc["my-quadprog", "status"] == "ok"
+
+
+def test_a_run_lost_on_the_cluster_stops_the_comparison(tmp_path, monkeypatch):
+    """A run whose Dask workers kept dying is an error of the run (exit 1), not a row."""
+    from qpbench import cluster as dask_cluster
+    from qpbench.errors import RunError
+    from qpbench.loop import distributed
+
+    def lost(spec, workers, name, function, tasks):
+        for key, _ in tasks:
+            yield dask_cluster.Done(key, error=RuntimeError("KilledWorker"))
+
+    monkeypatch.setattr(distributed.dask_cluster, "map_tasks", lost)
+    monkeypatch.setattr("qpbench.noise.calibrate_side_by_side", lambda *a, **k: None)
+    with pytest.raises(RunError, match="lost on the cluster"):
+        compare(
+            [load_scenario("fig1")], [CONFIGS["quadprog"]], tmp_path, stop=0.05,
+            progress=False, cluster="local", workers=2,
+        )  # fmt: skip
+    assert len(read_summary(tmp_path)) == 0  # nothing of it stored: a rerun computes it
