@@ -154,3 +154,23 @@ def test_results_without_run_records_say_so(tmp_path: Path) -> None:
     report = write_report([tmp_path / "results"], tmp_path / "out", with_figures=False)
     text = report.read_text()
     assert "| results computed by" in text and "not recorded" in text
+
+
+def test_noise_floor_is_one_clause_and_at_most_one_warning_per_stage(tmp_path: Path) -> None:
+    from qpbench import noise
+    from qpbench.report.header import describe_noise
+
+    quiet = [40e-6] * 99 + [60e-6]
+    loaded = [40e-6] * 90 + [400e-6] * 10
+    for stage, when, times, side in [
+        ("solve", "before", quiet, 1),
+        ("solve", "after", quiet, 1),
+        ("loop", "before", quiet, 2),
+        ("loop", "before", loaded, 2),  # the second process of the same moment
+        ("loop", "after", loaded, 2),
+    ]:
+        noise.record(tmp_path, stage, when, times, side)
+    text, warnings = describe_noise([tmp_path])
+    assert text.count("solve (2 calibrations, 1 side by side)") == 1
+    assert "loop (3 calibrations, 2 side by side)" in text and "×10.00" in text
+    assert len(warnings) == 1 and "2 of the 3" in warnings[0] and "`loop`" in warnings[0]

@@ -35,32 +35,41 @@ def cpu_info() -> str:
 def describe_noise(dirs: Sequence[Path]) -> tuple[str, list[str]]:
     """The noise floor of the runs in ``dirs`` (:mod:`qpbench.noise`), and warnings.
 
-    One clause per stage and moment: the workload's median and p99 [µs] and how
-    many timed processes ran side by side; a warning names every calibration
-    whose p99/median is above :data:`~qpbench.noise.NOISY_RATIO`.
+    One clause per timed stage (``solve``, ``loop``, ``beyond``), over all its
+    calibrations in ``dirs``: their count, the median of their medians [µs], the
+    largest p99 [µs] and its ratio to that calibration's median, and how many
+    timed processes ran side by side. One warning per stage with a calibration
+    whose p99/median is above :data:`~qpbench.noise.NOISY_RATIO`, naming the
+    noisiest.
     """
+    from statistics import median
+
     from qpbench import noise
 
-    clauses, warnings = [], []
+    by_stage: dict[str, list[dict]] = {}
     for d in dirs:
-        entries = noise.read_noise(d)
-        for e in entries[-8:]:  # the latest run's stages
-            ratio = float(e["p99"]) / float(e["median"])
-            clause = (
-                f"{e.get('stage', '?')} {e.get('when', '?')}: median "
-                f"{1e6 * float(e['median']):.0f} µs, p99 {1e6 * float(e['p99']):.0f} µs "
-                f"(×{ratio:.2f}; {e.get('side_by_side', 1)} side by side)"
-            )
-            clauses.append(clause)
-            if noise.is_noisy(e):
-                warnings.append(
-                    f"**Noisy run:** the noise-floor workload's p99 was ×{ratio:.1f} its median "
-                    f"({e.get('stage', '?')}, {e.get('when', '?')}; the threshold is "
-                    f"×{noise.NOISY_RATIO:g}): runtimes of that stage are not reliable to "
-                    "better than that factor."
-                )
-    if not clauses:
+        for e in noise.read_noise(d):
+            by_stage.setdefault(str(e.get("stage", "?")), []).append(e)
+    if not by_stage:
         return "not measured (results written before the noise floor was recorded)", []
+    clauses, warnings = [], []
+    for stage, entries in by_stage.items():
+        worst = max(entries, key=lambda e: float(e["p99"]) / float(e["median"]))
+        ratio = float(worst["p99"]) / float(worst["median"])
+        side = max(int(e.get("side_by_side", 1) or 1) for e in entries)
+        clauses.append(
+            f"{stage} ({len(entries)} calibrations, {side} side by side): median "
+            f"{1e6 * median(float(e['median']) for e in entries):.0f} µs, p99 up to "
+            f"{1e6 * float(worst['p99']):.0f} µs (×{ratio:.2f})"
+        )
+        noisy = [e for e in entries if noise.is_noisy(e)]
+        if noisy:
+            warnings.append(
+                f"**Noisy run:** {len(noisy)} of the {len(entries)} noise-floor calibrations "
+                f"of the `{stage}` stage had a p99 above ×{noise.NOISY_RATIO:g} their median "
+                f"(the worst ×{ratio:.1f}, {worst.get('when', '?')} the stage): its runtimes "
+                "are not reliable to better than that factor."
+            )
     return "; ".join(clauses), warnings
 
 
