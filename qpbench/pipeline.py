@@ -172,6 +172,12 @@ QUICK = Plan(
 )
 
 
+def default_out(quick: bool) -> Path:
+    """``qpbench all``'s results directory: ``results/`` (untracked), ``results/quick``
+    with ``--quick``, so that a first look never mixes into a full run's results."""
+    return Path("results") / "quick" if quick else Path("results")
+
+
 def _dump_is_current(folder: Path, plan: DumpPlan) -> bool:
     try:
         manifest = json.loads((folder / MANIFEST).read_text())
@@ -198,7 +204,7 @@ class AllConfig:
     out
         Results directory (dumps go to ``out/dumps``).
     report_dir
-        Report directory.
+        Report directory (``reports/`` holds the committed example report).
     progress
         Show progress bars.
     say
@@ -215,7 +221,7 @@ class AllConfig:
 
     plan: Plan
     out: Path = Path("results")
-    report_dir: Path = Path("reports")
+    report_dir: Path = Path("results") / "report"
     progress: bool = True
     say: Say = _quiet
     cluster: str | None = None

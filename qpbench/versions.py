@@ -84,28 +84,26 @@ def _is_under(path: Path, folders: Sequence[Path]) -> bool:
     return any(path == folder or folder in path.parents for folder in folders)
 
 
-def git_commit(
-    ignore: Sequence[Path] = (), where: Path | None = None, only: Sequence[Path] | None = None
-) -> str:
-    """The commit of the qpbench source tree, and whether it has uncommitted changes.
+def git_commit(where: Path | None = None, code: Sequence[Path] | None = None) -> str:
+    """The commit of the qpbench checkout, and whether its code has uncommitted changes.
+
+    This is the one git-state rule of the project: the report header and every run
+    record use it. Only tracked files under the code folders count, so results,
+    reports and notes that a run writes or a user edits never make the code "dirty".
 
     Parameters
     ----------
-    ignore
-        Folders whose changes do not count (the report's own output and the
-        results directories: a run rewrites tracked files there itself).
     where
         A folder of the checkout to describe (default: the qpbench source tree).
-    only
-        If given, only changes under these folders count (a run record checks the
-        code that ran, not the reports or notes beside it).
+    code
+        The folders whose changes count (default: :data:`CODE_DIRS` for the qpbench
+        source tree, the whole checkout for another ``where``).
 
     Returns
     -------
     :
         ``"<sha>"``, ``"<sha> (with uncommitted changes)"`` or ``"unknown"``
-        (not a git checkout, or git missing). With ``ignore`` folders inside the
-        checkout, a note says which were left out of the check.
+        (not a git checkout, or git missing).
     """
     here = Path(__file__).resolve().parent if where is None else Path(where)
     try:
@@ -131,21 +129,11 @@ def git_commit(
     if dirty.returncode != 0:
         return f"{commit} (uncommitted changes unknown: git status failed)"
     root = Path(top).resolve()
-    folders = [Path(folder).resolve() for folder in ignore]
-    changed = [p for p in _changed_paths(dirty.stdout) if not _is_under(root / p, folders)]
-    if only is not None:
-        keep = [Path(folder).resolve() for folder in only]
-        changed = [p for p in changed if _is_under(root / p, keep)]
-    inside = sorted({_relative(folder, root) for folder in folders if _is_under(folder, [root])})
-    state = "with uncommitted changes" if changed else "clean"
-    if inside:
-        listed = ", ".join(f"`{name}/`" for name in inside)
-        state += f"; {listed} not checked: this run writes there"
-    return f"{commit} ({state})" if changed or inside else commit
-
-
-def _relative(folder: Path, root: Path) -> str:
-    return folder.relative_to(root).as_posix() or "."
+    if code is None:
+        code = CODE_DIRS if where is None else (root,)
+    keep = [Path(folder).resolve() for folder in code]
+    changed = [p for p in _changed_paths(dirty.stdout) if _is_under(root / p, keep)]
+    return f"{commit} (with uncommitted changes)" if changed else commit
 
 
 def record_run(folder: Path | str, command: str) -> None:
@@ -166,7 +154,7 @@ def record_run(folder: Path | str, command: str) -> None:
         "started": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "command": command,
         "qpbench": package_versions(["qpbench"])["qpbench"],
-        "commit": git_commit([folder], only=CODE_DIRS),
+        "commit": git_commit(),
     }
     try:
         folder.mkdir(parents=True, exist_ok=True)

@@ -160,9 +160,10 @@ def test_report_section_from_a_small_table(tmp_path: Path) -> None:
     summary = text[: text.index("**Failures by status")].splitlines()
     lines = {line.split("|")[1].strip(): line for line in summary if line.startswith("|")}
     # osqp at low: shgeom of 1 s and 3 s with shift 10 s = sqrt(11 * 13) - 10 = 1.96 s, the best
-    assert "2/2 (100%)" in lines["osqp"] and "1.96 (×1)" in lines["osqp"]
+    assert "2/2 (100%)" in lines["osqp"] and "| 1958 (×1)" in lines["osqp"]  # in ms
+    assert "shgeom [ms]" in summary[next(i for i, x in enumerate(summary) if "| solver" in x)]
     assert "1/2 (50%)" in lines["rnn"]
-    assert "0/2 (0%)" in lines["dnn"] and "10 (×5.11)" in lines["dnn"]  # failures at the limit
+    assert "0/2 (0%)" in lines["dnn"] and "| fail " in lines["dnn"]  # failures at the limit
     failures = text[text.index("**Failures by status") :].splitlines()
     table = [[c.strip() for c in line.split("|")[1:-1]] for line in failures if "|" in line]
     counts = {row[0]: dict(zip(table[0], row, strict=True)) for row in table[2:]}

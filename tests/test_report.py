@@ -197,7 +197,7 @@ def test_sections_present(report: tuple[Path, Path, str]) -> None:
     results, _, text = report
     for heading in (
         "# qpbench report",
-        "## At a glance",
+        "## Details at a glance",
         "**Package and solver versions**",
         "## Instance families",
         "## Solvers per family and settings level",
@@ -217,7 +217,10 @@ def test_sections_present(report: tuple[Path, Path, str]) -> None:
         "## Figures",
     ):
         assert heading in text, heading
-    order = [text.index(h) for h in ("## At a glance", "## Run and inputs", "## Instance families")]
+    order = [
+        text.index(h)
+        for h in ("## Details at a glance", "## Run and inputs", "## Instance families")
+    ]
     assert order == sorted(order)
     digest = hashlib.sha256((results / RESULTS_FILE).read_bytes()).hexdigest()
     assert digest in text
@@ -273,7 +276,7 @@ def test_failing_solver_is_reported_as_failing(report: tuple[Path, Path, str]) -
     for line in crashy:
         assert "| 0.0 " in line  # success rate
         assert "crashed 5" in line  # the 5 instances with a reference of the family
-        assert f"| {1e3 * TIME_LIMIT:.3g} " in line  # counted at the time limit
+        assert "| >limit " in line and "| fail " in line  # at the time limit, not a time
     winners = _table_lines(text, "**`fig8`: winner per metric", "| high")
     assert all("fast/slow (100.0)" in line for line in winners)
     loop_osqp = [line for line in text.splitlines() if line.startswith("| osqp ")]
@@ -320,8 +323,8 @@ def test_reference_solver_marked(report: tuple[Path, Path, str]) -> None:
 
 
 def test_at_a_glance(report: tuple[Path, Path, str]) -> None:
-    glance = _section(report[2], "## At a glance", "## Run")
-    assert "`fig1` at `high` (5 instances): fastest **fast** (cold)" in glance
+    glance = _section(report[2], "## Details at a glance", "## Run")
+    assert "`fig1` at `high`: fastest **fast** (cold, over 5 instances)" in glance
     assert "100.00× ahead of slow" in glance
     assert "claimed a solution on them (wrong): slow" in glance
     assert "Closed loop `fig1`: MSRE of rnn-realtime" in glance and "vs reference" in glance

@@ -46,43 +46,21 @@ def test_clean_tree_is_the_bare_commit(repo: Path) -> None:
     assert git_commit(where=repo) == _sha(repo)
 
 
-def test_changes_under_the_report_and_results_are_not_counted(repo: Path) -> None:
+def test_only_the_code_folders_count(repo: Path) -> None:
+    """One rule for the report header and the run records: only code changes count."""
     (repo / "reports" / "report.md").write_text("# new\n")
     (repo / "results" / "x.csv").write_text("a\n2\n")
+    assert git_commit(where=repo, code=[repo / "src.py"]) == _sha(repo)
     assert git_commit(where=repo) == f"{_sha(repo)} (with uncommitted changes)"
-    text = git_commit([repo / "reports", repo / "results"], where=repo)
+    (repo / "src.py").write_text("x = 2\n")
     assert (
-        text == f"{_sha(repo)} (clean; `reports/`, `results/` not checked: this run writes there)"
+        git_commit(where=repo, code=[repo / "src.py"]) == f"{_sha(repo)} (with uncommitted changes)"
     )
 
 
-def test_changes_elsewhere_still_count(repo: Path) -> None:
-    (repo / "reports" / "report.md").write_text("# new\n")
-    (repo / "src.py").write_text("x = 2\n")
-    text = git_commit([repo / "reports"], where=repo)
-    assert text.startswith(f"{_sha(repo)} (with uncommitted changes;")
-    assert "`reports/` not checked" in text
-
-
-def test_relative_report_folder_and_folders_outside(repo: Path, monkeypatch, tmp_path) -> None:
-    monkeypatch.chdir(repo)
-    (repo / "reports" / "report.md").write_text("# new\n")
-    text = git_commit([Path("reports"), tmp_path / "elsewhere"], where=repo)
-    assert text == f"{_sha(repo)} (clean; `reports/` not checked: this run writes there)"
-
-
-def test_only_the_code_folders_count_for_a_run_record(repo: Path) -> None:
-    (repo / "reports" / "report.md").write_text("# new\n")
-    assert git_commit(where=repo, only=[repo / "src"]) == _sha(repo)
-    (repo / "src").mkdir(exist_ok=True)
-    (repo / "src.py").write_text("x = 3\n")  # outside src/: still not counted
-    assert git_commit(where=repo, only=[repo / "src"]) == _sha(repo)
-    assert "with uncommitted changes" in git_commit(where=repo, only=[repo])
-
-
-def test_a_rename_out_of_the_report_folder_counts(repo: Path) -> None:
+def test_a_rename_into_the_code_counts(repo: Path) -> None:
     _git(repo, "mv", "reports/report.md", "moved.md")
-    assert "with uncommitted changes" in git_commit([repo / "reports"], where=repo)
+    assert "with uncommitted changes" in git_commit(where=repo, code=[repo / "moved.md"])
 
 
 def test_porcelain_parsing() -> None:
@@ -95,26 +73,28 @@ def test_not_a_checkout(tmp_path: Path, monkeypatch) -> None:
     assert git_commit(where=tmp_path) == "unknown"
 
 
-def test_the_report_leaves_out_its_own_folders(tmp_path: Path, monkeypatch) -> None:
+def test_the_header_and_the_run_records_use_one_rule(tmp_path: Path, monkeypatch) -> None:
+    from qpbench import versions
     from qpbench.report import header, write_report
 
-    seen: list[list[Path]] = []
+    calls: list[tuple] = []
 
-    def fake(ignore=(), where=None) -> str:
-        seen.append([Path(p) for p in ignore])
+    def fake(*args, **kwargs) -> str:
+        calls.append((args, kwargs))
         return "sha"
 
     monkeypatch.setattr(header, "git_commit", fake)
+    monkeypatch.setattr(versions, "git_commit", fake)
     results, out = tmp_path / "results", tmp_path / "out"
-    results.mkdir()
+    versions.record_run(results, "qpbench solve")
     write_report([results], out, with_figures=False)
-    assert seen == [[results, out]]
+    assert calls == [((), {}), ((), {})]
     assert "| git commit" in (out / "report.md").read_text()
 
 
 def test_runs_are_recorded_and_named_in_the_header(tmp_path: Path) -> None:
     from qpbench.report import write_report
-    from qpbench.versions import CODE_DIRS, RUNS_FILE, git_commit, read_runs, record_run
+    from qpbench.versions import RUNS_FILE, git_commit, read_runs, record_run
 
     results, out = tmp_path / "results", tmp_path / "out"
     record_run(results, "qpbench solve")
@@ -122,9 +102,9 @@ def test_runs_are_recorded_and_named_in_the_header(tmp_path: Path) -> None:
     (results / RUNS_FILE).open("a").write("{not json\n")  # a torn line is skipped
     runs = read_runs(results)
     assert [r["command"] for r in runs] == ["qpbench solve", "qpbench loop"]
-    # a run records the state of the code that ran (qpbench/, problems/): a report
-    # written into reports/ by `qpbench all` does not make it "uncommitted"
-    commit = git_commit([results], only=CODE_DIRS)
+    # a run records the state of the code that ran (qpbench/, problems/), as the
+    # report header does: a report written into the checkout does not make it "uncommitted"
+    commit = git_commit()
     assert {r["commit"] for r in runs} == {commit} and all(r["started"] for r in runs)
     text = write_report([results], out, with_figures=False).read_text()
     line = next(x for x in text.splitlines() if x.startswith("| results computed by"))

@@ -125,3 +125,24 @@ def test_without_hot_rows_says_so(frame: pd.DataFrame) -> None:
     assert "No `hot` rows" in section_mpc(old)
     assert mpc_lines(old)[0].startswith("No `hot` rows")
     assert deadline_stats(old).empty
+
+
+def test_the_answer_opens_with_one_sentence_per_family(frame: pd.DataFrame) -> None:
+    from qpbench.report.answer import section_answer
+
+    rnn = pd.DataFrame(_rows("rnn", "hot", [0.002] * 9 + [0.02], native=True))
+    text = section_answer(pd.concat([frame, rnn], ignore_index=True))
+    assert text.startswith("## Which solver for a τ loop")
+    line = next(x for x in text.splitlines() if x.startswith("- **`fam`**"))
+    assert "(τ = 10 ms, `high`" in line and "use **fast**, no deadline missed in 10 steps" in line
+    assert "runner-up rnn, 1 of 10 deadlines missed (10.0 %)" in line
+    assert "The RNN against the best other solver" in text and "for fast" in text
+
+
+def test_failures_show_as_limit_not_as_the_limit_value(frame: pd.DataFrame) -> None:
+    crashed = pd.DataFrame(
+        _rows("crashy", "cold", [None] * 10) + _rows("crashy", "hot", [None] * 10)
+    )
+    text = section_mpc(pd.concat([frame, crashed], ignore_index=True))
+    line = next(x for x in text.splitlines() if x.startswith("| crashy"))
+    assert ">limit" in line and f"| {1e3 * LIMIT:.3g} " not in line

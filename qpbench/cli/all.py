@@ -21,7 +21,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "problems at high",
     )
     add_results_options(p, bars="bars")
-    p.add_argument("--report", type=Path, default=Path("reports"), help="report directory")
+    p.set_defaults(out=None)  # results/, or results/quick with --quick
+    p.add_argument(
+        "--report",
+        type=Path,
+        help="report directory (default: OUT/report; the committed example report is "
+        "regenerated with --report reports)",
+    )
     p.add_argument(
         "--no-figures", action="store_true", help="report tables only (about half its time)"
     )
@@ -31,15 +37,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the whole pipeline, printing one line per stage."""
-    from qpbench.pipeline import FULL, QUICK, AllConfig, run_all
+    from qpbench.pipeline import FULL, QUICK, AllConfig, default_out, run_all
+
+    out = args.out if args.out is not None else default_out(args.quick)
+    report_dir = args.report if args.report is not None else out / "report"
 
     print("qpbench all: loading the solvers (the first run compiles the RNN kernel)", flush=True)
     with cluster_session(args, "all") as address:
         return run_all(
             AllConfig(
                 plan=QUICK if args.quick else FULL,
-                out=args.out,
-                report_dir=args.report,
+                out=out,
+                report_dir=report_dir,
                 progress=not args.no_progress,
                 say=lambda line: print(line, flush=True),
                 cluster=address,

@@ -1,4 +1,4 @@
-"""``qpbench report [RESULTS...] [--out reports/]``: the Markdown report with figures."""
+"""``qpbench report [RESULTS...] [--out DIR]``: the Markdown report with figures."""
 
 from __future__ import annotations
 
@@ -22,7 +22,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="results directories (default: results)",
     )
     p.add_argument(
-        "--out", type=Path, default=Path("reports"), help="output directory (default: reports)"
+        "--out",
+        type=Path,
+        help="output directory (default: the first RESULTS/report; the committed example "
+        "report is regenerated with --out reports)",
     )
     p.add_argument(
         "--shift",
@@ -42,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     path = build_report(
         ReportConfig(
             results=tuple(args.results),
-            out=args.out,
+            out=args.out if args.out is not None else args.results[0] / "report",
             shift=args.shift,
             figures=not args.no_figures,
         )

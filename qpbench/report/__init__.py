@@ -1,4 +1,4 @@
-"""``qpbench report [RESULTS...] [--out reports/]``: Markdown report with PNG figures.
+"""``qpbench report [RESULTS...] [--out DIR]``: Markdown report with PNG figures.
 
 Each RESULTS directory may hold
 
@@ -10,10 +10,11 @@ Each RESULTS directory may hold
   beyond`` (:mod:`qpbench.bench.beyond`), shown in the section "Beyond RHC"
   (:mod:`.beyond`).
 
-The report is written section by section, as qpbenchmark does: a title and a
-generated *At a glance* list (:mod:`.glance`: fastest solver per family at
-``high``, closed-loop MSRE of rnn-realtime vs reference, limit violations), a
-header (date, CPU, versions, git commit, sha256 of every input file), the
+The report is written section by section, as qpbenchmark does: a title, the
+generated answer *Which solver for a τ loop* (:mod:`.answer`), the *Details at a
+glance* list (:mod:`.glance`: fastest solver per family at ``high``, closed-loop
+MSRE of rnn-realtime vs reference, limit violations), a header (date, CPU,
+versions, git commit, sha256 of every input file), the
 instance families (with the solver that made each family's references), the
 solver sections (:mod:`.levels`: a winner table per family, then per settings
 level one table per family, and a pooled overview), the instances without an

@@ -57,13 +57,20 @@ def _levels(df: pd.DataFrame) -> list[str]:
     return [lv for lv in LEVELS if lv in present] + sorted(present - set(LEVELS))
 
 
+def _ms(seconds: float) -> str:
+    """A time [s] in ms, 3 significant digits, without an exponent."""
+    ms = 1e3 * seconds
+    return f"{ms:.3g}" if ms < 1000 else f"{ms:.0f}"
+
+
 def effective_runtime(df: pd.DataFrame) -> pd.Series:
     """Runtime of a success, else the time limit [s]."""
     return df["runtime"].where(df["success"], df["time_limit"]).fillna(df["time_limit"])
 
 
 def summary_table(df: pd.DataFrame, shift: float = SHIFT) -> pd.DataFrame:
-    """Solver × level: ``solved/problems (rate)`` and ``shgeom [s] (×best)``."""
+    """Solver × level: ``solved/problems (rate)`` and ``shgeom [ms] (×best)`` (``fail``
+    when it solved none: then the mean is the time limit, not a time)."""
     df = df.assign(effective=effective_runtime(df))
     levels = _levels(df)
     out = pd.DataFrame(index=pd.Index(_solver_order(df["solver"].unique()), name="solver"))
@@ -79,8 +86,10 @@ def summary_table(df: pd.DataFrame, shift: float = SHIFT) -> pd.DataFrame:
             else "—"
             for s in out.index
         ]
-        out[f"`{level}` shgeom [s] (×best)"] = [
-            f"{means[s]:.3g} (×{means[s] / best:.3g})" if s in means and best > 0 else "—"
+        out[f"`{level}` shgeom [ms] (×best)"] = [
+            ("fail" if solved[s] == 0 else f"{_ms(means[s])} (×{means[s] / best:.3g})")
+            if s in means and best > 0
+            else "—"
             for s in out.index
         ]
     return out
@@ -181,7 +190,7 @@ def section_beyond(
         "one cold call per problem, solver and settings level, each in a worker process "
         f"with a wall-clock limit of {limits} s. Success: status `solved` and primal "
         "residual, dual residual and duality gap ≤ the level's ε. shgeom: shifted "
-        f"geometric mean of runtime, shift {SHIFT:g} s, a failure counted at the time "
+        f"geometric mean of runtime in ms, shift {1e3 * SHIFT:g} ms, a failure counted at the time "
         "limit (qpbenchmark's), and its ratio to the best solver at that level "
         '(`reports/README.md`, "Beyond RHC").\n',
     ]
@@ -190,7 +199,12 @@ def section_beyond(
         parts.append(
             "Not run: " + "; ".join(f"{name} ({reason})" for name, reason in skipped) + ".\n"
         )
-    parts.append(markdown_table(summary_table(df), "Success rate and runtime per settings level"))
+    parts.append(
+        markdown_table(
+            summary_table(df),
+            f"Success rate and runtime per settings level ({n_problems} problems)",
+        )
+    )
     parts.append(
         markdown_table(
             failure_table(df),

@@ -1,4 +1,4 @@
-"""``qpbench report [RESULTS...] [--out reports/]``: the command and its driver."""
+"""``qpbench report [RESULTS...] [--out DIR]``: the command and its driver."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from qpbench.fileio import write_atomic
+from qpbench.report.answer import section_answer
 from qpbench.report.beyond import section_beyond
 from qpbench.report.formulations import section_formulations
 from qpbench.report.glance import section_glance
@@ -40,7 +41,7 @@ class ReportConfig:
     """
 
     results: tuple[Path, ...] = (Path("results"),)
-    out: Path = Path("reports")
+    out: Path = Path("results") / "report"
     shift: float = SHIFT
     figures: bool = True
 
@@ -71,8 +72,9 @@ def write_report(
         body.append("## Closed loop\n\nNo closed-loop results (`loop/summary.csv`): skipped.\n")
     body.append(section_schemes(inputs.loop))
     if with_figures:
+        # figures of a previous report are overwritten by name, never deleted: a
+        # folder may hold figures this run did not write (another run's sweep)
         w = FigureWriter(out)
-        w.clear_old()
         w.parts.append("### Paper figures\n")
         paper_figures(inputs, w)
         w.parts.append("### Solver comparisons\n")
@@ -85,8 +87,11 @@ def write_report(
     body.append(beyond)
     inputs.files.extend(read)
     # The header comes last so that it lists every file read, records included.
-    glance = section_glance(inputs.results, inputs.loop, shift)
-    text = section_header(inputs, dirs, shift, glance, out) + "\n" + "\n".join(body)
+    # the answer first, then the details
+    glance = (
+        section_answer(inputs.results) + "\n" + section_glance(inputs.results, inputs.loop, shift)
+    )
+    text = section_header(inputs, dirs, shift, glance) + "\n" + "\n".join(body)
     path = out / "report.md"
     write_atomic(path, text.encode("utf-8"))
     logger.info("wrote %s", path)

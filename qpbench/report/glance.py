@@ -1,4 +1,4 @@
-"""The "At a glance" list at the top of the report, computed from the data.
+"""The "Details at a glance" list below the report's answer, computed from the data.
 
 Every number in it is taken from the results and loop tables; nothing is
 written by hand:
@@ -77,10 +77,10 @@ def fastest_lines(df: pd.DataFrame, shift: float = SHIFT) -> list[str]:
             lines.append(f"{head}: no solver reached {100 * MIN_SUCCESS:.0f}% success.")
             continue
         best = ranked.iloc[0]
-        k = int(rows["instance"].nunique())
-        head += f" ({k} instances)"
+        k = int(rows.loc[rows["start"] == best.start, "instance"].nunique())
         text = (
-            f"{head}: fastest **{best.solver}** ({best.start}), shifted geometric mean "
+            f"{head}: fastest **{best.solver}** ({best.start}, over {k} instances), "
+            "shifted geometric mean "
             f"{_ms(best.shgeom)}, success {100 * best.success:.1f}%"
         )
         if len(ranked) > 1:
@@ -193,7 +193,7 @@ def loop_lines(loop: pd.DataFrame) -> list[str]:
 def section_glance(
     results: pd.DataFrame | None, loop: pd.DataFrame | None, shift: float = SHIFT
 ) -> str:
-    """The "At a glance" bullet list (Markdown), from the instance and loop tables."""
+    """The "Details at a glance" bullet list (Markdown), from the instance and loop tables."""
     lines: list[str] = []
     if results is not None and len(results):
         lines += fastest_lines(results, shift)
@@ -213,4 +213,4 @@ def section_glance(
         "converged neural config) on its best formulation, ranked by median solver time per "
         "step among the runs that are `ok`, complete and without a failed step.\n"
     )
-    return "## At a glance\n\n" + intro + "\n" + "\n".join(f"- {x}" for x in lines) + "\n"
+    return "## Details at a glance\n\n" + intro + "\n" + "\n".join(f"- {x}" for x in lines) + "\n"

@@ -69,13 +69,12 @@ def section_header(
     dirs: Sequence[Path],
     shift: float,
     glance: str = "",
-    out: Path | None = None,
 ) -> str:
     """Title, the ``glance`` section (Markdown, may be empty), run facts, versions and
     input files with their sha256; ``shift`` in s.
 
-    The git state ignores changes under ``out`` (the report directory) and ``dirs``
-    (the results directories), which the run that made the report writes itself.
+    The git state is that of the code (:func:`~qpbench.versions.git_commit`), as in
+    every run record: the report and results folders do not count.
     """
     noise_text, noise_warnings = describe_noise(dirs)
     facts = pd.DataFrame(
@@ -84,7 +83,7 @@ def section_header(
                 dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
                 cpu_info(),
                 f"{platform.system()} {platform.release()}",
-                git_commit([*dirs, *([out] if out is not None else [])]),
+                git_commit(),
                 describe_runs(dirs),
                 noise_text,
                 ", ".join(f"`{d}`" for d in dirs),

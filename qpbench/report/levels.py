@@ -14,7 +14,7 @@ import logging
 import pandas as pd
 
 from qpbench.report.inputs import LEVELS
-from qpbench.report.markdown import markdown_table, number
+from qpbench.report.markdown import eps_text, markdown_table, number
 from qpbench.report.stats import (
     families,
     fmt_or_dash,
@@ -40,6 +40,23 @@ def level_tolerances(df: pd.DataFrame) -> dict[str, float]:
     if "success_tol" not in df:
         return {}
     return {str(k): float(v) for k, v in df.groupby("settings")["success_tol"].first().items()}
+
+
+def level_options(level: str, eps: float | None) -> str:
+    """What distinguishes a level: `` (ε = 0.001: eps_abs = ε, eps_rel = 0)``, or the
+    solvers' own default options for ``default``, which is judged at the same ε as ``low``."""
+    from qpbench.solvers.settings import LEVELS as SETTINGS_LEVELS
+
+    known = SETTINGS_LEVELS.get(level)
+    if known is None:
+        return f" (ε = {eps_text(eps)})" if eps else ""
+    eps = eps or known.success_tol
+    if known.eps_abs is None:
+        return f" (ε = {eps_text(eps)}: each solver's own default options, judged at ε)"
+    return (
+        f" (ε = {eps_text(eps)}: options eps_abs = {eps_text(known.eps_abs)}, eps_rel = 0, "
+        "in each solver's own names)"
+    )
 
 
 def ref_text(counts: dict[str, int]) -> str:
@@ -152,7 +169,7 @@ def section_levels(df: pd.DataFrame, shift: float) -> str:
         )
     for level in levels:
         eps = tol.get(level)
-        parts.append(f"### Settings `{level}`" + (f" (ε = {eps:g})" if eps else "") + "\n")
+        parts.append(f"### Settings `{level}`" + level_options(level, eps) + "\n")
         for fam in fams:
             rows = feasible[(feasible["scenario"] == fam) & (feasible["settings"] == level)]
             if rows.empty:

@@ -30,6 +30,7 @@ from qpbench.report.stats import (
     add_effective_runtime,
     families,
     has_reference,
+    time_cell,
 )
 
 logger = logging.getLogger(__name__)
@@ -78,7 +79,8 @@ def _misses(rows: pd.DataFrame) -> pd.Series:
 def start_comparison(df: pd.DataFrame) -> pd.DataFrame:
     """Per (family, settings, solver): what cold, warm and hot cost and give.
 
-    Columns: ``median_<start>`` [s] (effective runtime), ``success_<start>``
+    Columns: ``median_<start>`` [s] (effective runtime), ``limit_<start>`` [s]
+    (the time limit failures count at), ``success_<start>``
     [fraction], ``x_error_<start>`` (median), ``hot_cold`` (ratio of the hot
     and cold medians), ``native`` (bool or None), ``setup`` (median session
     setup [s]), ``reopens`` (largest count). Only instances with an accepted
@@ -92,6 +94,7 @@ def start_comparison(df: pd.DataFrame) -> pd.DataFrame:
             part = rows[rows["start"] == start]
             t = part["effective_runtime"].to_numpy(dtype=float)
             row[f"median_{start}"] = float(np.median(t)) if t.size else math.nan
+            row[f"limit_{start}"] = float(part["effective_limit"].max()) if len(part) else math.inf
             row[f"success_{start}"] = float(part["success"].mean()) if len(part) else math.nan
             err = part["x_error"].to_numpy(dtype=float)
             err = err[np.isfinite(err)]
@@ -117,8 +120,10 @@ def deadline_stats(df: pd.DataFrame, start: str = "hot") -> pd.DataFrame:
     ``miss_share`` [fraction; NaN without τ], ``worst`` [s] (largest step time;
     the time limit for a step without an answer), ``worst_step``,
     ``worst_min``, ``worst_max`` [s] (that step's fastest and slowest pass),
-    ``success`` [fraction], ``p99`` [s]. All rows count, with or without an
-    accepted reference: a loop has to answer at every step.
+    ``success`` [fraction], ``success_feasible`` [fraction] (over the steps with an
+    accepted reference), ``infeasible_steps`` (those without: "not found" is the
+    right answer there), ``p99`` [s]. All rows count, with or without an accepted
+    reference: a loop has to answer at every step.
     """
     hot = df[df["start"] == start]
     out = []
@@ -139,10 +144,17 @@ def deadline_stats(df: pd.DataFrame, start: str = "hot") -> pd.DataFrame:
                 "misses": float(misses.sum()) if misses.notna().any() else math.nan,
                 "miss_share": float(misses.mean()) if misses.notna().any() else math.nan,
                 "worst": float(t.iloc[worst]) if t.notna().any() else math.nan,
+                "worst_failed": bool(pd.isna(runtime.iloc[worst])) if len(rows) else False,
                 "worst_step": int(rows["step"].iloc[worst]),
                 "worst_min": _at(rows, "runtime_min", worst),
                 "worst_max": _at(rows, "runtime_max", worst),
                 "success": float(rows["success"].fillna(False).astype(bool).mean()),
+                "success_feasible": float(
+                    rows.loc[has_reference(rows), "success"].fillna(False).astype(bool).mean()
+                )
+                if has_reference(rows).any()
+                else math.nan,
+                "infeasible_steps": int((~has_reference(rows)).sum()),
                 "p99": float(np.nanpercentile(t, 99)) if t.notna().any() else math.nan,
                 "native": _native(rows),
             }
@@ -171,14 +183,15 @@ def _misses_text(share: float, misses: float, steps: int) -> str:
 def mpc_best(df: pd.DataFrame, level: str = HEADLINE_LEVEL) -> pd.DataFrame:
     """Per family, the solvers ranked for an MPC loop at ``level`` (hot rows).
 
-    Eligible: success ≥ :data:`MIN_SUCCESS`; order: fewest deadline misses, then
-    lowest p99 step time, then name. Returns the :func:`deadline_stats` rows of
-    the eligible solvers, best first within each family.
+    Eligible: success ≥ :data:`MIN_SUCCESS` on the steps with an accepted reference
+    (on the others, infeasible by design, no solver can succeed); order: fewest
+    deadline misses, then lowest p99 step time, then name. Returns the
+    :func:`deadline_stats` rows of the eligible solvers, best first within each family.
     """
     stats = deadline_stats(df)
     if stats.empty:
         return stats
-    stats = stats[(stats["settings"] == level) & (stats["success"] >= MIN_SUCCESS)]
+    stats = stats[(stats["settings"] == level) & (stats["success_feasible"] >= MIN_SUCCESS)]
     return stats.sort_values(["scenario", "misses", "p99", "solver"]).reset_index(drop=True)
 
 
@@ -191,7 +204,7 @@ def _pct(share: float) -> str:
 
 
 def mpc_lines(df: pd.DataFrame) -> list[str]:
-    """The "At a glance" lines: the solver for an MPC loop per family, and native sessions."""
+    """The "Details at a glance" lines: the MPC-loop solver per family, native sessions."""
     if "start" not in df or not (df["start"] == "hot").any():
         return ["No `hot` rows (`qpbench solve --start hot`): no MPC-loop verdict."]
     levels = _levels(df[df["start"] == "hot"])
@@ -237,24 +250,26 @@ def mpc_lines(df: pd.DataFrame) -> list[str]:
 
 
 def _comparison_table(rows: pd.DataFrame) -> pd.DataFrame:
+    """Display table: one row per solver, only the starts that have rows."""
+    starts = [s for s in STARTS if rows[f"median_{s}"].notna().any()]
+    names = "/".join(starts)
     shown = []
     for r in rows.sort_values("solver").itertuples():
+        times = {s: time_cell(getattr(r, f"median_{s}"), getattr(r, f"limit_{s}")) for s in STARTS}
+        failed = ">limit" in (times["hot"], times["cold"])
+        hot = "hot" in starts
         shown.append(
             {
                 "solver": r.solver,
                 "session": native_text(r.native),
-                "cold [ms]": _ms(r.median_cold),
-                "warm [ms]": _ms(r.median_warm),
-                "hot [ms]": _ms(r.median_hot),
-                "hot / cold": number(r.hot_cold, ".2f"),
-                "success cold/warm/hot [%]": "/".join(
-                    _pct(getattr(r, f"success_{s}")) for s in STARTS
-                ),
-                "x_error cold/warm/hot (median)": "/".join(
-                    number(getattr(r, f"x_error_{s}"), ".1e") for s in STARTS
+                **{f"{s} [ms]": times[s] for s in starts},
+                "hot / cold": "—" if failed else number(r.hot_cold, ".2f"),
+                f"success {names} [%]": "/".join(_pct(getattr(r, f"success_{s}")) for s in starts),
+                f"x_error {names} (median)": "/".join(
+                    number(getattr(r, f"x_error_{s}"), ".1e") for s in starts
                 ),
                 "setup [ms]": _ms(r.setup),
-                "reopenings": str(r.reopens),
+                "reopenings": str(r.reopens) if hot else "—",
             }
         )
     return pd.DataFrame(shown).set_index("solver")
@@ -270,7 +285,8 @@ def _deadline_table(rows: pd.DataFrame, levels: list[str]) -> pd.DataFrame:
         spread = ""
         if not math.isnan(r.worst_min) and r.worst_max > r.worst_min:
             spread = f", passes {_ms(r.worst_min)}–{_ms(r.worst_max)}"
-        cell[f"{r.settings}: worst [ms] (step)"] = f"{_ms(r.worst)} ({r.worst_step}{spread})"
+        worst = ">limit" if r.worst_failed else _ms(r.worst)
+        cell[f"{r.settings}: worst [ms] (step)"] = f"{worst} ({r.worst_step}{spread})"
     table = pd.DataFrame.from_dict(shown, orient="index")
     cols = ["session"] + [c for lv in levels for c in table.columns if c.startswith(f"{lv}:")]
     return table.reindex(columns=cols).fillna("—").sort_index()
@@ -286,6 +302,17 @@ def _warm_modes(df: pd.DataFrame) -> str:
         "unshifted": "as it is, unshifted",
     }
     return "; ".join(text.get(m, str(m)) for m in modes) or "warm mode not recorded"
+
+
+def _coverage(df: pd.DataFrame, family: str, level: str) -> str:
+    """ "60 instances cold and warm, 1000 hot": what each start of a table covers."""
+    rows = df[(df["scenario"] == family) & (df["settings"] == level) & has_reference(df)]
+    counts: dict[int, list[str]] = {}
+    for start in STARTS:
+        n = int(rows.loc[rows["start"] == start, "instance"].nunique())
+        if n:
+            counts.setdefault(n, []).append(start)
+    return ", ".join(f"{n} instances {' and '.join(s)}" for n, s in counts.items())
 
 
 def section_mpc(df: pd.DataFrame) -> str:
@@ -316,7 +343,8 @@ def section_mpc(df: pd.DataFrame) -> str:
             parts.append(
                 markdown_table(
                     _comparison_table(rows),
-                    f"`{family}`, settings `{level}`: median step time per start",
+                    f"`{family}`, settings `{level}`: median step time per start "
+                    f"({_coverage(df, family, level)})",
                 )
             )
     stats = deadline_stats(df)
@@ -331,10 +359,13 @@ def section_mpc(df: pd.DataFrame) -> str:
             rows = stats[stats["scenario"] == family]
             tau = rows["tau"].dropna()
             tau_text = f"τ = {_ms(float(tau.iloc[0]))} ms" if len(tau) else "τ unknown"
+            steps = ", ".join(
+                f"{int(n)} at `{lv}`" for lv, n in rows.groupby("settings")["steps"].max().items()
+            )
             parts.append(
                 markdown_table(
                     _deadline_table(rows, _levels(rows)),
-                    f"`{family}` ({tau_text}): deadline misses",
+                    f"`{family}` ({tau_text}): deadline misses (hot steps: {steps})",
                 )
             )
     paced = deadline_stats(df, "paced")

@@ -131,11 +131,6 @@ class FigureWriter:
             else:
                 self.parts[index] = f"![{name}](figures/{name}.png)\n\n*{caption}*\n"
 
-    def clear_old(self) -> None:
-        """Remove the PNG files of a previous report, so none is left stale."""
-        for old in (self.out / "figures").glob("*.png"):
-            old.unlink()
-
     def note(self, text: str) -> None:
         """A line saying what was skipped."""
         self.parts.append(f"- {text}\n")

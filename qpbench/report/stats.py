@@ -84,6 +84,7 @@ def add_effective_runtime(df: pd.DataFrame) -> pd.DataFrame:
     limit = limit.fillna(fallback)
     runtime = df["runtime"].astype(float)
     df["effective_runtime"] = np.where(df["success"] & runtime.notna(), runtime, limit)
+    df["effective_limit"] = limit
     return df
 
 
@@ -114,7 +115,8 @@ def _median(values: pd.Series) -> float:
 def solver_stats(df: pd.DataFrame, shift: float = SHIFT) -> pd.DataFrame:
     """Per (solver, start): success rate, runtime statistics, residual and error medians.
 
-    Runtimes count each failure at its time limit (``effective_runtime``).
+    Runtimes count each failure at its time limit (``effective_runtime``); ``limit``
+    is that limit, so that a statistic at it is shown as a failure, not a time.
     Returns a numeric table indexed by (solver, start); times in seconds.
     """
     out = []
@@ -128,6 +130,9 @@ def solver_stats(df: pd.DataFrame, shift: float = SHIFT) -> pd.DataFrame:
                 "success": float(rows["success"].mean()),
                 "failures": _failures(rows),
                 "median": float(np.median(t)),
+                "limit": float(rows["effective_limit"].max())
+                if "effective_limit" in rows
+                else math.inf,
                 "p99": float(np.percentile(t, 99)),
                 "shgeom": shifted_geometric_mean(t, shift),
                 "primal_residual": _median(rows["primal_residual"]),
@@ -161,6 +166,19 @@ STAT_COLUMNS: dict[str, tuple[str, bool, Callable[[float], str]]] = {
 }
 
 
+#: Runtime statistics shown as ">limit" when they reach the time limit.
+AT_LIMIT_COLUMNS = ("median", "p99")
+
+
+def time_cell(value: float, limit: float, fmt: str = ".3g") -> str:
+    """A time [s] in ms, or ``>limit`` when it is the time limit a failure counts at."""
+    if value is None or math.isnan(value):
+        return "—"
+    if value >= limit * (1 - 1e-9):
+        return ">limit"
+    return format(1e3 * value, fmt)
+
+
 def fmt_or_dash(value: float, formatter: Callable[[float], str]) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "—"
@@ -184,6 +202,11 @@ def format_stats(stats: pd.DataFrame, reference: Collection[str] = ()) -> pd.Dat
             group = group.dropna()
             best = group.max() if higher else group.min()
             text = fmt_or_dash(value, fmt)
+            limit = float(stats.loc[(solver, start), "limit"]) if "limit" in stats else math.inf
+            if col in AT_LIMIT_COLUMNS:
+                text = time_cell(value, limit)
+            elif col in ("shgeom", "shgeom_ratio") and stats.loc[(solver, start), "success"] == 0:
+                text = "fail"
             if col == "x_error" and solver in reference:
                 cells.append(f"{text} (ref.)")
                 continue

@@ -1,0 +1,123 @@
+"""The report's opening: "Which solver for a τ loop", in plain sentences.
+
+One sentence per instance family, from the hot rows (each step in order through one
+solver session, as an MPC loop runs it) at the headline level: the solver with the
+fewest deadline misses at the family's sampling interval τ (success ≥
+:data:`~qpbench.report.stats.MIN_SUCCESS`, then the lowest p99 step time), its misses
+and worst step, and the runner-up; then one sentence on the RNN against the best
+other solver. The ranking is :func:`~qpbench.report.mpc.mpc_best`; the details
+follow in the report.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import pandas as pd
+
+from qpbench.report.levels import level_order, level_tolerances
+from qpbench.report.markdown import eps_text
+from qpbench.report.mpc import HEADLINE_LEVEL, deadline_stats, mpc_best
+from qpbench.report.stats import MIN_SUCCESS, family_key
+
+logger = logging.getLogger(__name__)
+
+#: The solver whose standing the last sentence gives.
+FOCUS = "rnn"
+
+
+def _ms(seconds: float) -> str:
+    return f"{1e3 * seconds:.3g} ms"
+
+
+def _misses(r: pd.Series) -> str:
+    if math.isnan(r["miss_share"]):
+        return "deadline misses unknown (no τ: give `--tau`)"
+    if int(r["misses"]) == 0:
+        return f"no deadline missed in {int(r['steps'])} steps"
+    return (
+        f"{int(r['misses'])} of {int(r['steps'])} deadlines missed ({100 * r['miss_share']:.1f} %)"
+    )
+
+
+def _head(family: str, rows: pd.DataFrame, level: str, eps: float | None) -> str:
+    tau = rows["tau"].dropna()
+    tau_text = f"τ = {_ms(float(tau.iloc[0]))}" if len(tau) else "no τ"
+    level_text = f"`{level}`" + (f": ε = {eps_text(eps)}" if eps else "")
+    return f"**`{family}`** ({tau_text}, {level_text})"
+
+
+def family_sentences(df: pd.DataFrame) -> tuple[list[str], str]:
+    """One sentence per family with hot rows, and the sentence on :data:`FOCUS`."""
+    hot = df[df["start"] == "hot"] if "start" in df else df.iloc[:0]
+    if hot.empty:
+        return ["No `hot` rows (`qpbench solve --start hot`): no loop verdict."], ""
+    levels = level_order(hot)
+    level = HEADLINE_LEVEL if HEADLINE_LEVEL in levels else levels[-1]
+    eps = level_tolerances(df).get(level)
+    stats = deadline_stats(hot)
+    stats = stats[stats["settings"] == level]
+    ranked = mpc_best(hot, level)
+    sentences, focus = [], []
+    for family in sorted(stats["scenario"].unique(), key=family_key):
+        rows = stats[stats["scenario"] == family]
+        head = _head(family, rows, level, eps)
+        best = ranked[ranked["scenario"] == family]
+        infeasible = int(rows["infeasible_steps"].max())
+        steps = int(rows["steps"].max())
+        why = (
+            f" ({infeasible} of its {steps} steps are infeasible by design: there the "
+            'right answer is "not found" and the loop falls back)'
+            if infeasible
+            else ""
+        )
+        if best.empty:
+            sentences.append(
+                f"{head}: no solver succeeds on {100 * MIN_SUCCESS:.0f} % of the feasible "
+                f"steps{why}."
+            )
+            continue
+        first = best.iloc[0]
+        worst = "without an answer" if first["worst_failed"] else _ms(first["worst"])
+        text = f"{head}: use **{first['solver']}**, {_misses(first)}, worst step {worst}"
+        if len(best) > 1:
+            second = best.iloc[1]
+            text += f"; runner-up {second['solver']}, {_misses(second)}"
+        sentences.append(text + why + ".")
+        mine = rows[rows["solver"] == FOCUS]
+        peers = best[best["solver"] != FOCUS]
+        if len(mine) and len(peers) and not math.isnan(mine.iloc[0]["miss_share"]):
+            m, p = mine.iloc[0], peers.iloc[0]
+            focus.append(
+                f"`{family}` {100 * m['miss_share']:.1f} % against "
+                f"{100 * p['miss_share']:.1f} % for {p['solver']}"
+            )
+    focus_text = (
+        f"The RNN against the best other solver, deadline misses at `{level}`: "
+        + "; ".join(focus)
+        + "."
+        if focus
+        else ""
+    )
+    return sentences, focus_text
+
+
+def section_answer(df: pd.DataFrame | None) -> str:
+    """The opening section (Markdown)."""
+    parts = ["## Which solver for a τ loop\n"]
+    if df is None or not len(df):
+        parts.append("No instance results: no loop verdict.\n")
+        return "\n".join(parts)
+    sentences, focus = family_sentences(df)
+    parts.append(
+        "Each family's steps in order through one solver session, warm-started from the "
+        "previous step, as an MPC loop runs them; a deadline is missed when a step takes "
+        "longer than τ or gives no answer. Best: fewest misses among the solvers that "
+        f"succeed on ≥ {100 * MIN_SUCCESS:.0f} % of the feasible steps, then the lowest p99 "
+        "step time.\n"
+    )
+    parts.append("\n".join(f"- {s}" for s in sentences) + "\n")
+    if focus:
+        parts.append(focus + "\n")
+    return "\n".join(parts)
