@@ -238,10 +238,10 @@ def test_figures_present(report: tuple[Path, Path, str]) -> None:
         "fig10_man",
         "schemes_fig8_error",
         "loop_runtime_fig1",
-        "runtime_by_step_default",
-        "performance_profile",
-        "residuals_default",
-        "residuals_high",
+        "runtime_by_step_fig1",
+        "performance_profile_fig1",
+        "residuals_default_fig1",
+        "residuals_high_fig8",
     ):
         path = out / "figures" / f"{name}.png"
         assert path.stat().st_size > 1000, name

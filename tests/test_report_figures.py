@@ -104,9 +104,9 @@ def _results(steps: list[int]) -> pd.DataFrame:
 
 def test_runtime_by_step_draws_no_line_across_a_break() -> None:
     steps = [0, *range(50, 60)]
-    fig = instance_runtime_figure(_results(steps), "high", "t", ["fig1"])
+    fig = instance_runtime_figure(_results(steps), "high", "t", "fig1")
     ax = fig.axes[0]
-    lines = [line for line in ax.get_lines() if line.get_linestyle() in ("-", "--")]
+    lines = [line for line in ax.get_lines() if line.get_linestyle() in ("-", "--", ":")]
     assert lines
     for line in lines:
         x = np.asarray(line.get_xdata(), dtype=float)
@@ -147,3 +147,17 @@ def test_loop_runtime_uses_the_config_styles() -> None:
     lines = {line.get_label().split(" ")[0]: line for line in fig.axes[0].get_lines()}
     assert lines["rnn-realtime"].get_color() == solver_style("rnn").color
     assert lines["osqp"].get_marker() == solver_style("osqp").marker
+
+
+def test_every_line_style_drawn_is_in_the_legend() -> None:
+    from qpbench.report.figures import profile_figure
+
+    df = _results([0, *range(50, 60)])
+    hot = df[df["start"] == "cold"].assign(start="hot")
+    df = pd.concat([df, hot], ignore_index=True).assign(runtime=df["effective_runtime"].iloc[0])
+    df["time_limit"] = 1.0
+    df["instance"] = df["step"].astype(str)
+    fig = profile_figure(df, ["high"], "t", ["fig1"])
+    drawn = {line.get_linestyle() for ax in fig.axes for line in ax.get_lines()}
+    legend = {h.get_linestyle() for h in fig.legends[0].legend_handles}
+    assert drawn <= legend and len(fig.axes) <= 6

@@ -27,7 +27,13 @@ from qpbench.report.figures.style import (
 )
 from qpbench.report.inputs import CONFIG_ORDER, LEVELS, PAPER_CONFIGS, Inputs, config_key
 from qpbench.report.sections import SCHEMES
-from qpbench.report.stats import families, family_key, has_reference
+from qpbench.report.stats import (
+    add_effective_runtime,
+    families,
+    family_key,
+    has_reference,
+    solver_stats,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -316,6 +322,26 @@ def paper_figures(inputs: Inputs, w: FigureWriter) -> None:
         )
 
 
+#: Solvers drawn per runtime-by-step figure (the fastest; all are in the tables).
+SHOWN_SOLVERS = 6
+#: Settings level of the runtime-by-step figures, if present.
+HEADLINE_LEVEL = "high"
+
+
+def shown_solvers(df: pd.DataFrame, scenario: str, level: str) -> list[str]:
+    """The :data:`SHOWN_SOLVERS` fastest solvers of ``scenario`` at ``level`` by shifted
+    geometric mean (best start, instances with an accepted reference), and rnn."""
+    rows = df[(df["scenario"] == scenario) & (df["settings"] == level)]
+    rows = add_effective_runtime(rows[has_reference(rows)])
+    if rows.empty:
+        return sorted(df["solver"].unique())[:SHOWN_SOLVERS]
+    stats = solver_stats(rows).reset_index().sort_values("shgeom")
+    names = list(dict.fromkeys(stats["solver"]))[:SHOWN_SOLVERS]
+    if "rnn" in set(stats["solver"]) and "rnn" not in names:
+        names.append("rnn")
+    return sorted(names)
+
+
 def solver_figures(inputs: Inputs, w: FigureWriter) -> None:
     """Runtime per step, performance profile and residual distributions."""
     if inputs.loop is not None:
@@ -347,17 +373,20 @@ def solver_figures(inputs: Inputs, w: FigureWriter) -> None:
         return
     levels = [lv for lv in LEVELS if lv in set(df["settings"])]
     order = sorted((str(s) for s in df["scenario"].unique()), key=family_key)
-    for level in levels:
+    headline = HEADLINE_LEVEL if HEADLINE_LEVEL in levels else levels[-1]
+    for scenario in order:
+        shown = shown_solvers(df, scenario, headline)
         w.add(
-            f"runtime_by_step_{level}",
-            f"Runtime of each stored instance by step, settings `{level}`, one colour and "
-            "marker per solver; solid cold, dashed warm, dotted hot; x = failure, drawn at its "
-            "time limit; "
-            "grey band: instance without an accepted reference (every solver fails it, see "
-            "that section). The stored steps are separate windows: each has its own stretch "
-            "of the x axis, and a dotted line marks each break.",
-            lambda lv=level: figures.instance_runtime_figure(
-                df, lv, f"Runtime by step, settings {lv}", order
+            f"runtime_by_step_{scenario}",
+            f"Runtime of each stored instance of `{scenario}` by step at settings "
+            f"`{headline}`, one panel per start, one colour and marker per solver: the "
+            f"{len(shown)} fastest by shifted geometric mean ({', '.join(shown)}; every "
+            "solver is in the tables); x = failure, drawn at its time limit; grey band: "
+            "instance without an accepted reference. The stored steps are separate "
+            "windows: each has its own stretch of the x axis, and a dotted line marks "
+            "each break.",
+            lambda s=scenario, names=shown: figures.instance_runtime_figure(
+                df, headline, f"{s}: runtime by step, settings {headline}", s, names
             ),
         )
     if "start" in df and (df["start"] == "hot").any():
@@ -383,24 +412,26 @@ def solver_figures(inputs: Inputs, w: FigureWriter) -> None:
         f" The {n_out} instances without an accepted reference are left out." if n_out else ""
     )
     if fams:
-        w.add(
-            "performance_profile",
-            "Performance profile: share of instances solved (success at the level's ε) "
-            "within time t; one row per settings level, one column per family; solid cold, "
-            "dashed warm, dotted hot." + left_out,
-            lambda: figures.profile_figure(
-                feasible, levels, "Share of instances solved vs time", fams
-            ),
-        )
-        for level in levels:
+        for fam in fams:
             w.add(
-                f"residuals_{level}",
-                f"Distribution of the primal residual, dual residual and duality gap at "
-                f"settings `{level}`, one row per family (cold and warm pooled; boxes: "
-                "quartiles, whiskers: min-max; red dashed: ε)." + left_out,
-                lambda lv=level: figures.residual_figure(
-                    feasible, lv, f"Residuals, settings {lv}", fams
+                f"performance_profile_{fam}",
+                f"Performance profile of `{fam}`: share of instances solved (success at the "
+                "level's ε) within time t; one panel per settings level; solid cold, dashed "
+                "warm, dotted hot." + left_out,
+                lambda f=fam: figures.profile_figure(
+                    feasible, levels, f"{f}: share of instances solved vs time", [f]
                 ),
             )
+        for level in levels:
+            for fam in fams:
+                w.add(
+                    f"residuals_{level}_{fam}",
+                    f"Distribution of the primal residual, dual residual and duality gap on "
+                    f"`{fam}` at settings `{level}` (cold and warm pooled; boxes: quartiles, "
+                    "whiskers: min-max; red dashed: ε)." + left_out,
+                    lambda lv=level, f=fam: figures.residual_figure(
+                        feasible, lv, f"{f}: residuals, settings {lv}", f
+                    ),
+                )
     else:
         w.note("Performance profile and residuals: no instance has an accepted reference.")

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import LogLocator, MaxNLocator
 
 from qpbench.report.figures.style import (
     BREAK_STYLE,
@@ -29,8 +29,10 @@ from qpbench.report.figures.style import (
     DISTURBANCE_STYLE,
     FAILURE_MARKER,
     NO_REFERENCE_COLOR,
+    START_LINESTYLES,
     TOLERANCE_STYLE,
     config_style,
+    legend_handles,
     new_figure,
     solver_style,
 )
@@ -182,73 +184,91 @@ class StepAxis:
             ax.set_xlim(-self.gap / 2, self.offsets[-1] + (last - first) + self.gap / 2)
 
 
-def instance_runtime_figure(
-    df: pd.DataFrame, settings: str, title: str, families: Sequence[str] | None = None
-) -> Figure:
-    """Runtime [s] of each instance by step, per solver, cold (solid), warm (dashed), hot (dotted).
+def legend_height(entries: int) -> float:
+    """Figure height [in] that a right-hand legend of ``entries`` x-small lines needs
+    below the title."""
+    return 0.19 * entries + 0.9
 
-    One panel per scenario, its x axis a :class:`StepAxis` (each stored window of
-    steps drawn apart, the axis broken between them, no line across a break);
-    failures are drawn at their time limit with an ``x``; the steps whose
-    instance has no accepted reference (``reference_solver`` null) are shaded
-    grey. ``families`` fixes the panels and their order (default: every
-    scenario, sorted).
+
+def _present_starts(df: pd.DataFrame) -> list[str]:
+    return [s for s in START_LINESTYLES if (df["start"] == s).any()]
+
+
+def _legend(fig: Figure, solvers: list[str], starts: list[str], below: bool = False) -> None:
+    """One legend for the figure, outside the axes and the title: solvers, then starts."""
+    handles = legend_handles(solvers, starts)
+    if below:
+        fig.legend(
+            handles=handles,
+            fontsize="x-small",
+            loc="outside lower center",
+            ncol=min(len(handles), 6),
+        )
+    else:
+        fig.legend(handles=handles, fontsize="x-small", loc="outside right upper")
+
+
+def instance_runtime_figure(
+    df: pd.DataFrame,
+    settings: str,
+    title: str,
+    scenario: str,
+    solvers: Sequence[str] | None = None,
+) -> Figure:
+    """Runtime [s] of each instance of ``scenario`` by step, one panel per start.
+
+    One panel per start (cold, warm, hot, stacked, same axes), its x axis a
+    :class:`StepAxis` (each stored window of steps drawn apart, the axis broken
+    between them, no line across a break); one line per solver of ``solvers``
+    (default: all), in its colour and marker; failures are drawn at their time
+    limit with an ``x``; the steps whose instance has no accepted reference
+    (``reference_solver`` null) are shaded grey.
     """
-    data = df[df["settings"] == settings]
-    scenarios = _families(data, families)
-    solvers = sorted(df["solver"].unique())
-    n = max(len(scenarios), 1)
-    fig = new_figure(6.0 * n + 2.0, 4.3)
-    axes = fig.subplots(1, n, sharey=True, squeeze=False)[0]
-    shaded = False
-    for ax, scenario in zip(axes, scenarios, strict=False):
-        sub = data[data["scenario"] == scenario]
-        axis = StepAxis.of(sub["step"].to_numpy(dtype=int))
-        if "reference_solver" in sub:
-            no_ref = sorted(sub.loc[sub["reference_solver"].isna(), "step"].unique())
-            for x in axis.position(no_ref):
-                ax.axvspan(
-                    x - 0.5,
-                    x + 0.5,
-                    color=NO_REFERENCE_COLOR,
-                    zorder=0,
-                    label=None if shaded else "no accepted reference",
-                )
-                shaded = True
-        for solver in solvers:
+    data = df[(df["settings"] == settings) & (df["scenario"] == scenario)]
+    names = sorted(data["solver"].unique()) if solvers is None else list(solvers)
+    data = data[data["solver"].isin(names)]
+    starts = _present_starts(data) or ["cold"]
+    fig = new_figure(9.0, max(2.3 * len(starts) + 0.9, legend_height(len(names) + 4)))
+    axes = fig.subplots(len(starts), 1, sharex=True, sharey=True, squeeze=False)[:, 0]
+    axis = StepAxis.of(data["step"].to_numpy(dtype=int))
+    no_ref: list[int] = []
+    if "reference_solver" in data:
+        no_ref = sorted(data.loc[data["reference_solver"].isna(), "step"].unique())
+    for ax, start in zip(axes, starts, strict=True):
+        for i, x in enumerate(axis.position(no_ref)):
+            label = "no accepted reference" if i == 0 and ax is axes[0] else None
+            ax.axvspan(x - 0.5, x + 0.5, color=NO_REFERENCE_COLOR, zorder=0, label=label)
+        sub = data[data["start"] == start]
+        for solver in names:
             style = solver_style(solver)
-            for start, linestyle in (("cold", "-"), ("warm", "--"), ("hot", ":")):
-                rows = sub[(sub["solver"] == solver) & (sub["start"] == start)].sort_values("step")
-                if rows.empty:
-                    continue
-                steps = rows["step"].to_numpy(dtype=int)
-                x = axis.position(steps)
-                y = np.maximum(rows["effective_runtime"].to_numpy(dtype=float), LOG_FLOOR)
-                window = axis.window_of(steps)
-                label = f"{solver} {start}" if ax is axes[0] else None
-                for w in np.unique(window):
-                    sel = window == w
-                    ax.semilogy(
-                        x[sel],
-                        y[sel],
-                        color=style.color,
-                        marker=style.marker,
-                        ls=linestyle,
-                        lw=1.0,
-                        ms=3.5,
-                        markevery=max(1, int(sel.sum()) // 8),
-                        label=label,
-                    )
-                    label = None
-                fail = ~rows["success"].to_numpy(dtype=bool)
-                if fail.any():
-                    ax.plot(x[fail], y[fail], FAILURE_MARKER, color=style.color, ms=8, mew=2)
+            rows = sub[sub["solver"] == solver].sort_values("step")
+            if rows.empty:
+                continue
+            steps = rows["step"].to_numpy(dtype=int)
+            x = axis.position(steps)
+            y = np.maximum(rows["effective_runtime"].to_numpy(dtype=float), LOG_FLOOR)
+            window = axis.window_of(steps)
+            for w in np.unique(window):
+                sel = window == w
+                ax.semilogy(
+                    x[sel],
+                    y[sel],
+                    color=style.color,
+                    marker=style.marker,
+                    ls=START_LINESTYLES[start],
+                    lw=1.0,
+                    ms=3.5,
+                    markevery=max(1, int(sel.sum()) // 8),
+                )
+            fail = ~rows["success"].to_numpy(dtype=bool)
+            if fail.any():
+                ax.plot(x[fail], y[fail], FAILURE_MARKER, color=style.color, ms=8, mew=2)
         axis.decorate(ax)
-        ax.set_title(scenario, fontsize="small")
-        ax.set_xlabel("step k (axis broken between stored windows)")
+        ax.set_title(f"{start}", fontsize="small")
+        ax.set_ylabel("runtime [s]")
         ax.grid(True, which="major", alpha=0.3)
-    axes[0].set_ylabel("runtime [s] (x: failure, at time limit)")
-    fig.legend(fontsize="x-small", loc="outside right upper")
+    axes[-1].set_xlabel("step k (axis broken between stored windows; x: failure, at time limit)")
+    _legend(fig, names, starts)
     fig.suptitle(title)
     return fig
 
@@ -258,110 +278,108 @@ def profile_figure(
     levels: Sequence[str],
     title: str,
     families: Sequence[str] | None = None,
+    columns: int = 2,
 ) -> Figure:
-    """Share of instances solved within time ``t`` [s] (log x): one row of panels per
-    settings level, one column per instance family (``scenario``).
+    """Share of instances solved within time ``t`` [s] (log x), one panel per
+    (settings level, family) pair, ``columns`` panels a row.
 
-    A row counts as solved at its runtime if ``success`` is true, never otherwise;
-    the share is over the rows of the panel. Pass only the instances with an
-    accepted reference: the others cannot be "solved". ``families`` fixes the
-    columns and their order (default: every scenario, sorted).
+    Draw one family with its levels, or one level with its families: at most 6
+    panels read at the report's width. A row counts as solved at its runtime if
+    ``success`` is true, never otherwise; the share is over the rows of the
+    panel. Pass only the instances with an accepted reference: the others cannot
+    be "solved". ``families`` fixes the families and their order (default: every
+    scenario, sorted).
     """
     fams = _families(df, families)
-    nr, nc = max(len(levels), 1), max(len(fams), 1)
-    fig = new_figure(3.9 * nc + 2.0, 2.7 * nr + 0.6)
-    axes = fig.subplots(nr, nc, sharex=True, sharey=True, squeeze=False)
+    pairs = [(lv, fam) for lv in levels for fam in fams] or [("", "")]
+    nc = min(columns, len(pairs))
+    nr = -(-len(pairs) // nc)
     solvers = sorted(df["solver"].unique())
+    fig = new_figure(3.6 * nc + 2.0, max(2.6 * nr + 0.7, legend_height(len(solvers) + 3)))
+    axes = fig.subplots(nr, nc, sharex=True, sharey=True, squeeze=False).ravel()
     finite = df.loc[df["success"], "runtime"].dropna()
     lo = max(float(finite.min()) / 2 if len(finite) else 1e-5, 1e-7)
     hi = float(df["time_limit"].max()) if df["time_limit"].notna().any() else 10.0
     grid = np.logspace(np.log10(lo), np.log10(hi), 300)
-    for r, level in enumerate(levels):
-        for c, fam in enumerate(fams):
-            ax = axes[r][c]
-            data = df[(df["settings"] == level) & (df["scenario"] == fam)]
-            for solver in solvers:
-                style = solver_style(solver)
-                for start, linestyle in (("cold", "-"), ("warm", "--"), ("hot", ":")):
-                    rows = data[(data["solver"] == solver) & (data["start"] == start)]
-                    if rows.empty:
-                        continue
-                    solved = np.sort(rows.loc[rows["success"], "runtime"].to_numpy(dtype=float))
-                    share = np.searchsorted(solved, grid, side="right") / len(rows)
-                    label = f"{solver} {start}" if r == 0 and c == 0 else None
-                    ax.semilogx(
-                        grid,
-                        share,
-                        color=style.color,
-                        marker=style.marker,
-                        ls=linestyle,
-                        lw=1.1,
-                        ms=4,
-                        markevery=(solvers.index(solver) * 7 % 30, 30),
-                        label=label,
-                    )
-            k = data["instance"].nunique()
-            ax.set_title(f"{fam} ({k} inst.), {level}", fontsize="small")
-            ax.set_ylim(-0.02, 1.02)
-            ax.grid(True, which="major", alpha=0.3)
-            if r == nr - 1:
-                ax.set_xlabel("time t [s]")
-            if c == 0:
-                ax.set_ylabel("share solved ≤ t")
-    fig.legend(fontsize="x-small", loc="outside right upper")
+    for ax in axes[len(pairs) :]:
+        ax.set_visible(False)
+    for i, (ax, (level, fam)) in enumerate(zip(axes, pairs, strict=False)):
+        data = df[(df["settings"] == level) & (df["scenario"] == fam)]
+        for solver in solvers:
+            style = solver_style(solver)
+            for start, linestyle in START_LINESTYLES.items():
+                rows = data[(data["solver"] == solver) & (data["start"] == start)]
+                if rows.empty:
+                    continue
+                solved = np.sort(rows.loc[rows["success"], "runtime"].to_numpy(dtype=float))
+                share = np.searchsorted(solved, grid, side="right") / len(rows)
+                ax.semilogx(
+                    grid,
+                    share,
+                    color=style.color,
+                    marker=style.marker,
+                    ls=linestyle,
+                    lw=1.1,
+                    ms=4,
+                    markevery=(solvers.index(solver) * 7 % 30, 30),
+                )
+        k = data["instance"].nunique()
+        ax.set_title(f"{fam} ({k} inst.), {level}", fontsize="small")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(True, which="major", alpha=0.3)
+        if i >= len(pairs) - nc:
+            ax.set_xlabel("time t [s]")
+        if i % nc == 0:
+            ax.set_ylabel("share solved ≤ t")
+    _legend(fig, solvers, _present_starts(df))
     fig.suptitle(title)
     return fig
 
 
-def residual_figure(
-    df: pd.DataFrame, settings: str, title: str, families: Sequence[str] | None = None
-) -> Figure:
-    """Box plots (log y) of the primal, dual residual and duality gap per solver:
-    one row of panels per instance family (``scenario``), one column per quantity.
+def residual_figure(df: pd.DataFrame, settings: str, title: str, scenario: str) -> Figure:
+    """Box plots (log x) of the primal, dual residual and duality gap per solver, for
+    one instance family: three panels side by side, one box per solver (a row each,
+    names on the left).
 
     Cold and warm rows are pooled. Rows whose value is not finite (no solution
-    returned) are counted in the tick label, not drawn. ``families`` fixes the
-    rows and their order (default: every scenario, sorted).
+    returned) are counted in the solver's label, not drawn.
     """
-    data = df[df["settings"] == settings]
-    fams = _families(data, families)
-    solvers = sorted(data["solver"].unique())
-    nr = max(len(fams), 1)
-    fig = new_figure(15, 3.0 * nr + 0.8)
-    axes = fig.subplots(nr, len(RESIDUALS), sharey=True, squeeze=False)
+    data = df[(df["settings"] == settings) & (df["scenario"] == scenario)]
+    solvers = sorted(data["solver"].unique(), reverse=True)  # a, b, ... from the top
+    fig = new_figure(11, 0.24 * max(len(solvers), 4) + 1.4)
+    axes = fig.subplots(1, len(RESIDUALS), sharey=True, squeeze=False)[0]
     tol = data["success_tol"].dropna()
-    for r, fam in enumerate(fams):
-        sub = data[data["scenario"] == fam]
-        for c, (col, label) in enumerate(RESIDUALS.items()):
-            ax = axes[r][c]
-            values, ticks = [], []
-            for solver in solvers:
-                v = sub.loc[sub["solver"] == solver, col].to_numpy(dtype=float)
-                ok = np.isfinite(v)
-                values.append(np.maximum(v[ok], LOG_FLOOR) if ok.any() else np.array([np.nan]))
-                missing = int((~ok).sum())
-                ticks.append(solver + (f"\n({missing} none)" if missing else ""))
-            boxes = ax.boxplot(
-                values,
-                tick_labels=ticks,
-                whis=(0, 100),
-                widths=0.6,
-                patch_artist=True,
-                medianprops={"color": "black"},
-            )
-            for patch, solver in zip(boxes["boxes"], solvers, strict=True):
-                patch.set_facecolor(solver_style(solver).color)
-                patch.set_alpha(0.45)
-            ax.set_yscale("log")
-            if len(tol):
-                ax.axhline(float(tol.iloc[0]), label="ε", **TOLERANCE_STYLE)
-                if r == 0:
-                    ax.legend(fontsize="x-small")
-            ax.set_title(f"{fam}: {label}", fontsize="small")
-            ax.tick_params(axis="x", labelrotation=45, labelsize="x-small")
-            ax.grid(True, axis="y", which="major", alpha=0.3)
-        axes[r][0].set_ylabel("value (whiskers: min-max)")
-    fig.suptitle(title)
+    for c, (col, label) in enumerate(RESIDUALS.items()):
+        ax = axes[c]
+        values, ticks = [], []
+        for solver in solvers:
+            v = data.loc[data["solver"] == solver, col].to_numpy(dtype=float)
+            ok = np.isfinite(v)
+            values.append(np.maximum(v[ok], LOG_FLOOR) if ok.any() else np.array([np.nan]))
+            missing = int((~ok).sum())
+            ticks.append(solver + (f" ({missing} none)" if missing else ""))
+        boxes = ax.boxplot(
+            values,
+            tick_labels=ticks,
+            whis=(0, 100),
+            widths=0.6,
+            patch_artist=True,
+            orientation="horizontal",
+            medianprops={"color": "black"},
+        )
+        for patch, solver in zip(boxes["boxes"], solvers, strict=True):
+            patch.set_facecolor(solver_style(solver).color)
+            patch.set_alpha(0.45)
+        ax.set_xscale("log")
+        ax.xaxis.set_major_locator(LogLocator(numticks=5))
+        if len(tol):
+            ax.axvline(float(tol.iloc[0]), label="ε" if c == 0 else None, **TOLERANCE_STYLE)
+        ax.set_title(label, fontsize="small")
+        ax.tick_params(axis="y", labelsize="x-small")
+        ax.grid(True, axis="x", which="major", alpha=0.3)
+    if len(tol):
+        fig.legend(fontsize="x-small", loc="outside right upper")
+    fig.suptitle(f"{title} (whiskers: min-max)")
     return fig
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from qpbench.loop.compare import CONFIGS
 
@@ -148,6 +149,24 @@ BREAK_STYLE = {"color": "0.5", "linewidth": 0.9, "linestyle": (0, (1, 2))}
 DEADLINE_STYLE = {"color": "black", "linestyle": "--", "linewidth": 1.0}
 #: Background of instances without an accepted reference.
 NO_REFERENCE_COLOR = "0.85"
+
+
+#: Line style of each start of the instance figures (cold, warm, hot).
+START_LINESTYLES: dict[str, LineStyle] = {"cold": "-", "warm": "--", "hot": ":"}
+
+
+def legend_handles(solvers: list[str], starts: list[str]) -> list[Line2D]:
+    """Legend entries: one per solver (its colour and marker), then one per start (its
+    line style, in grey), so that every line style drawn is in the legend."""
+    handles = [
+        Line2D([], [], color=solver_style(s).color, marker=solver_style(s).marker, ms=4, label=s)
+        for s in solvers
+    ]
+    handles += [
+        Line2D([], [], color="0.3", ls=START_LINESTYLES[start], lw=1.2, label=start)
+        for start in starts
+    ]
+    return handles
 
 
 def solver_style(solver: str) -> Style:
