@@ -19,14 +19,16 @@ import sys
 from pathlib import Path
 
 from qpbench.bench.sessions import MODES, bench_window, load_window, summarize
-from qpbench.solvers.settings import LEVELS, SOLVERS
+from qpbench.solvers.settings import LEVELS, SOLVERS, runs_on
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the comparison; return the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("scenario_dir", type=Path, help="DUMP/<scenario> directory")
-    parser.add_argument("--solvers", nargs="+", default=list(SOLVERS))
+    # the window holds the condensed QPs (10): every solver that runs on them
+    condensed = [name for name in SOLVERS if runs_on(name, "condensed")]
+    parser.add_argument("--solvers", nargs="+", default=condensed, choices=list(SOLVERS))
     parser.add_argument("--level", default="default", choices=list(LEVELS))
     parser.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES))
     parser.add_argument("--first", type=int, default=None)

@@ -16,7 +16,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "qpbench"
 
 #: Bottom to top. Top-level modules of the package that are not layers
-#: (``errors``, ``fileio``, ``procs``, ``versions``) sit below everything.
+#: (``errors``, ``fileio``, ``procs``, ``progress``, ``versions``) sit below everything.
 LAYERS = (
     "cluster",
     "solvers",
@@ -32,7 +32,7 @@ LAYERS = (
     "cli",
     "__main__",
 )
-FOUNDATION = ("errors", "fileio", "procs", "versions", "__init__")
+FOUNDATION = ("errors", "fileio", "procs", "progress", "versions", "__init__")
 
 
 def _rank(layer: str) -> int:

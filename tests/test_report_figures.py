@@ -161,3 +161,16 @@ def test_every_line_style_drawn_is_in_the_legend() -> None:
     drawn = {line.get_linestyle() for ax in fig.axes for line in ax.get_lines()}
     legend = {h.get_linestyle() for h in fig.legends[0].legend_handles}
     assert drawn <= legend and len(fig.axes) <= 6
+
+
+def test_a_record_without_fallbacks_reads_without_warning(tmp_path) -> None:
+    import warnings
+
+    from qpbench.report.inputs import read_record
+
+    cols = ["t", "error", "f_x", "f_y", "f_z", "r_d_x", "r_d_y", "r_d_z", "solve_time"]
+    path = tmp_path / "r.csv"
+    path.write_text(",".join([*cols, "fallback"]) + "\n" + ",".join(["0"] * len(cols)) + ",\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert read_record(path)["fallback"].tolist() == [""]

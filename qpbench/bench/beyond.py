@@ -306,7 +306,7 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
     QPBenchError
         Bad config, missing or unreadable problems, an unusable results folder.
     """
-    from tqdm import tqdm
+    from qpbench.progress import progress_bar
 
     started = time.perf_counter()
     folder = Path(config.out) / BEYOND_DIR
@@ -359,7 +359,7 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
             if todo:
                 jobs.put((p, todo))
                 n_tasks += len(todo)
-        bar = tqdm(
+        bar = progress_bar(
             total=n_tasks,
             desc="qpbench beyond",
             unit="solve",

@@ -258,7 +258,7 @@ def solve_on_cluster(
         If a task is lost (its workers kept dying): nothing of it is stored, so a
         rerun computes it.
     """
-    from tqdm import tqdm
+    from qpbench.progress import progress_bar
 
     settings = TaskSettings(str(config.out), config.reference_time_limit, config.tau)
     local_config = replace(config, cluster=None, progress=False)
@@ -273,7 +273,7 @@ def solve_on_cluster(
     pending_cold: dict[tuple[str, str, str], int] = defaultdict(int)
     last = [time.monotonic(), CONSOLIDATE_EVERY]
     client_cache = InstanceCache()
-    bar = tqdm(
+    bar = progress_bar(
         total=n_rows, desc="qpbench solve", unit="solve", disable=None if config.progress else True
     )
     try:

@@ -480,7 +480,7 @@ def run_solve(config: SolveConfig) -> RunSummary:
     RunError
         When the solver worker cannot start (nothing of the run is stored).
     """
-    from tqdm import tqdm
+    from qpbench.progress import progress_bar
 
     config.validate()
     started = time.perf_counter()
@@ -504,7 +504,7 @@ def run_solve(config: SolveConfig) -> RunSummary:
     worker = Worker()
     # smoothing=0: the ETA from the average rate of the whole run; the solves differ
     # by orders of magnitude between families, so a recent-rate ETA misleads.
-    bar = tqdm(
+    bar = progress_bar(
         total=n_tasks,
         desc="qpbench solve",
         unit="solve",
@@ -529,6 +529,9 @@ def run_solve(config: SolveConfig) -> RunSummary:
         opened = open_instances(worker, config, to_open, cache, summary)
         if chains:
             noise.calibrate(worker, out, "solve", "before")
+        # the clock of the ETA starts with the first timed solve, not before the
+        # references and the calibration (minutes on a fresh run)
+        bar.reset(total=n_tasks)
         run_chains(worker, config, store, chains, opened, emit, cache)
         if chains:
             noise.calibrate(worker, out, "solve", "after")

@@ -37,7 +37,8 @@ from qpbench.schemes.layout import layout_from_metadata
 from qpbench.sessions import WarmStarter, open_session
 from qpbench.sessions.warm_start import HorizonLayout
 from qpbench.solvers.reference import solve_reference
-from qpbench.solvers.settings import LEVELS, SOLVERS
+from qpbench.solvers.registry import is_installed
+from qpbench.solvers.settings import LEVELS, SOLVERS, runs_on
 
 logger = logging.getLogger(__name__)
 
@@ -116,7 +117,8 @@ def bench_window(
     Columns: ``solver``, ``mode``, ``step``, ``time`` [s] (update + solve for
     the hot modes), ``setup`` [s] (hot modes: the session's setup, on the
     first step's row only), ``found``, ``x_error`` (∞-norm against the
-    reference), ``native``.
+    reference), ``native``. A solver that does not run on the condensed QP (10)
+    (hpipm) or is not installed is skipped with a warning.
     """
     from qpbench.solvers import register_solvers, warm_up
 
@@ -126,6 +128,13 @@ def bench_window(
     rows: list[dict] = []
     for solver in solvers:
         info = SOLVERS[solver]
+        if not runs_on(solver, "condensed"):
+            # the window holds the condensed QPs (10); hpipm needs the stage structure of (9)
+            logger.warning("%s: runs on %s only, not on (10): skipped", solver, info.formulations)
+            continue
+        if not is_installed(solver):  # registers hpipm and qpoases if casadi is there
+            logger.warning("%s: not installed (the mpc extra): skipped", solver)
+            continue
         settings = info.settings(LEVELS[level], time_limit)
         cold_problems = [csc_problem(p) if info.sparse else p for p in window.problems]
         sessions = {

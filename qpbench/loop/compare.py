@@ -406,9 +406,9 @@ def _compare_locked(
         from qpbench.loop.distributed import compare_on_cluster
 
         return compare_on_cluster(table, todo, out, time_limit, stop, cluster, workers, progress)
-    from tqdm import tqdm
+    from qpbench.progress import progress_bar
 
-    bar = tqdm(todo, desc="closed loop", unit="run", disable=not progress)
+    bar = progress_bar(todo, desc="closed loop", unit="run", disable=not progress)
     for scenario, config in bar:
         bar.set_postfix_str(f"{scenario.name} / {config.name}")
         row = run_config(scenario, config, out / LOOP_DIR / scenario.name, time_limit, stop)

@@ -135,10 +135,10 @@ def compare_on_cluster(
     progress
         Show a progress bar.
     """
-    from tqdm import tqdm
+    from qpbench.progress import progress_bar
 
     tasks = [((s, c), (s, c, time_limit, stop)) for s, c in todo]
-    bar = tqdm(total=len(tasks), desc="closed loop", unit="run", disable=not progress)
+    bar = progress_bar(total=len(tasks), desc="closed loop", unit="run", disable=not progress)
     try:
         for done in dask_cluster.map_tasks(cluster, workers, "qpbench-loop", loop_task, tasks):
             scenario, config = done.key

@@ -146,9 +146,11 @@ def simulate(
 
     bar = None
     if progress:
-        from tqdm import tqdm
+        from qpbench.progress import progress_bar
 
-        bar = tqdm(total=n, desc=f"{scenario.name} [{solver.label}]", unit="step", leave=False)
+        bar = progress_bar(
+            total=n, desc=f"{scenario.name} [{solver.label}]", unit="step", leave=False
+        )
     previous: Solution | None = None
     done = 0
     complete = False

@@ -467,7 +467,7 @@ def _run_locked(
     folder: Path,
 ) -> pd.DataFrame:
     """:func:`run_sweep` once ``folder`` is locked against a second run."""
-    from tqdm import tqdm
+    from qpbench.progress import progress_bar
 
     _write_meta(folder, sweep, configs)
     table = read_sweep_summary(folder)
@@ -483,7 +483,7 @@ def _run_locked(
         len(todo),
     )
     tasks = [((p, c), (p.scenario, CONFIGS[c], config.time_limit, stop)) for p, c in todo]
-    bar = tqdm(
+    bar = progress_bar(
         total=len(tasks), desc=f"sweep {sweep.name}", unit="run", disable=not config.progress
     )
     try:

@@ -119,7 +119,8 @@ def read_record(path: Path) -> pd.DataFrame:
     if missing:
         raise ReportError(f"{path}: closed-loop record lacks columns {missing}")
     if "fallback" in record:
-        record["fallback"] = record["fallback"].fillna("").astype(str)
+        # an all-empty column reads as float NaN: cast before filling (pandas 4 will not)
+        record["fallback"] = record["fallback"].astype(object).fillna("").astype(str)
     return record
 
 
