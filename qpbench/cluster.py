@@ -18,8 +18,8 @@ daemonic worker (``dask worker`` without ``DASK_DISTRIBUTED__WORKER__DAEMON=Fals
 clears that flag itself (:func:`allow_children`).
 
 Only the client writes results: tasks return rows, and the caller appends them
-to its journal as the futures complete (:func:`run_tasks`). Paths in tasks are
-used as they are on the client, so the dump directories (and, for a sweep, the
+to its journal as the futures complete (:class:`TaskQueue`, :func:`map_tasks`).
+Paths in tasks are used as they are on the client, so the dump directories (and, for a sweep, the
 scenario folders) must be visible at the same path on every worker (a shared
 file system, or the same checkout on every machine).
 

@@ -181,3 +181,11 @@ def test_bench_window_compares_cold_and_hot() -> None:
         and not table.loc[("quadprog", "shifted"), "native"]
     )
     assert set(table["miss"].dropna()) <= {v / 5 for v in range(6)}
+
+
+def test_is_native_agrees_with_the_session_classes() -> None:
+    from qpbench.sessions import is_native
+    from qpbench.sessions._conic import ConicSession
+
+    assert ConicSession.native and is_native("hpipm") and is_native("qpoases")
+    assert is_native("osqp") and not is_native("dnn") and not is_native("unknown")

@@ -8,6 +8,7 @@ import sys
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -202,3 +203,15 @@ def test_small_sweep_end_to_end_on_a_local_cluster(tmp_path: Path) -> None:
     text = (tmp_path / "report" / "report.md").read_text()
     assert "## Parameter sweeps" in text and "### Sweep `small`" in text
     assert (tmp_path / "report" / "figures" / "sweep_small_msre_heatmap.png").is_file()
+
+
+def test_one_deadline_rule_for_rows_report_and_sweeps() -> None:
+    from qpbench.bench.rows import deadline_miss
+    from qpbench.loop.metrics import missed_deadlines
+
+    assert missed_deadlines([0.001, 0.02, None, float("nan")], 0.01).tolist() == [0, 1, 1, 1]
+    assert np.isnan(missed_deadlines([0.001], None)).all()
+    assert deadline_miss(None, 0.01) is True and deadline_miss(0.001, 0.01) is False
+    assert deadline_miss(0.001, None) is None
+    record = pd.DataFrame({"solve_time": [0.001, np.nan]})  # a step without a time: a miss
+    assert deadline_misses(record, 0.01) == 0.5

@@ -8,8 +8,9 @@ settings level with one start mode, inside one worker process
 - ``warm``: one qpsolvers call per step, started from initial values the parent
   gives per step (the previous step's cold solution);
 - ``hot``: one persistent session (:func:`qpbench.sessions.open_session`) for the
-  whole chain, each step warm-started from the session's previous solution,
-  shifted one step along the horizon (:class:`qpbench.sessions.WarmStarter`).
+  whole chain, each step warm-started from the session's previous solution, as it
+  is by default (:data:`~qpbench.sessions.warm_start.DEFAULT_WARM_MODE`;
+  :class:`qpbench.sessions.WarmStarter`).
 
 The same rules hold for every start and every path that runs a chain (serial
 ``qpbench solve``, its Dask executor, ``qpbench beyond``):

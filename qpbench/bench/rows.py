@@ -8,7 +8,6 @@ on the path. The columns are defined in ``reports/README.md``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
@@ -18,6 +17,7 @@ import qpsolvers
 from qpbench.bench import reference_cache, validity
 from qpbench.bench.worker import SolveOutcome
 from qpbench.instances import discovery
+from qpbench.loop.metrics import missed_deadlines
 from qpbench.solvers import kkt
 from qpbench.solvers.settings import LEVELS
 
@@ -47,10 +47,11 @@ class Instance:
 
 
 def deadline_miss(runtime: float | None, tau: float | None) -> bool | None:
-    """Whether a step missed its deadline τ (no runtime: a miss); None without τ."""
+    """Whether a step missed its deadline τ (no runtime: a miss); None without τ
+    (the rule: :func:`qpbench.loop.metrics.missed_deadlines`)."""
     if tau is None:
         return None
-    return runtime is None or not math.isfinite(runtime) or runtime > tau
+    return bool(missed_deadlines([runtime], tau)[0])
 
 
 def make_row(

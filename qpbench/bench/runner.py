@@ -15,9 +15,10 @@ and each requested solver and settings level, the QP is solved
   takes them (:mod:`qpbench.bench.initvals`);
 - ``hot``: as an MPC loop runs the solver: each chain (scenario, solver, level)
   through one persistent session, in step order, warm-started from the
-  session's previous solution shifted one step along the horizon
-  (:mod:`qpbench.bench.chains`). ``runtime`` is the session's data update +
-  solve, one call per step; ``setup_time`` the session's setup.
+  session's previous solution, as it is (unshifted, the default of
+  :data:`qpbench.sessions.warm_start.DEFAULT_WARM_MODE`; :mod:`qpbench.bench.chains`).
+  ``runtime`` is the session's data update + solve, one call per step;
+  ``setup_time`` the session's setup.
 
 Every start runs as a chain of steps in step order, timed by one protocol
 (:mod:`qpbench.bench.chains`) in a worker process (:mod:`qpbench.bench.worker`)

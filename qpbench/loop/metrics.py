@@ -19,6 +19,20 @@ SETTLE_TIME = 0.5
 RECOVERY_THRESHOLD = 1e-3
 
 
+def missed_deadlines(times: object, tau: float | None) -> np.ndarray:
+    """The deadline rule of the project, per step: the step time [s] exceeds the
+    sampling interval ``tau`` [s], or there is no finite time (no answer in time).
+
+    Used by the instance rows (``deadline_miss``), the report and the sweeps alike.
+    Returns booleans as floats, all NaN without ``tau`` (no deadline: never a miss).
+    """
+    cells = pd.Series(np.ravel(np.asarray(times, dtype=object)))  # None: no time
+    t = pd.to_numeric(cells, errors="coerce").to_numpy(dtype=float)
+    if tau is None or not math.isfinite(float(tau)):
+        return np.full(t.shape, np.nan)
+    return (~(np.isfinite(t) & (t <= float(tau)))).astype(float)
+
+
 @dataclass(frozen=True)
 class LoopMetrics:
     """Summary of one closed-loop run.

@@ -6,8 +6,8 @@ first solver of its chain whose KKT residuals are all at most 1e-9.
 Every other solver runs as an MPC loop runs it: through a persistent session
 (:func:`qpbench.sessions.open_session`, one per QP shape, so the relaxed QP
 without (9e) has its own), warm-started from the previous step's primal-dual
-solution shifted one step along the horizon (:class:`~qpbench.sessions.WarmStarter`
-with the controller's layout, set by :meth:`LoopSolver.reset`). With
+solution, as it is by default (:class:`~qpbench.sessions.WarmStarter`, whose
+``shifted`` mode uses the controller's layout, set by :meth:`LoopSolver.reset`). With
 ``warm_start=False`` every step is a cold ``qpsolvers`` call.
 """
 

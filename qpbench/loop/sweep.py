@@ -54,6 +54,7 @@ from qpbench.errors import QPBenchError, ScenarioError
 from qpbench.fileio import FolderLock, write_atomic
 from qpbench.loop.compare import CONFIGS, RUN_TIME_LIMIT
 from qpbench.loop.distributed import LoopRun, loop_task, lost_run, write_record
+from qpbench.loop.metrics import missed_deadlines
 from qpbench.model.scenario import Scenario, scenario_from_dict
 from qpbench.versions import record_run
 
@@ -331,9 +332,10 @@ def load_sweep(name_or_path: str | Path) -> Sweep:
 
 
 def deadline_misses(record: pd.DataFrame, tau: float) -> float:
-    """Share of the steps whose solve time exceeds ``tau`` [s] (NaN without steps)."""
-    times = record["solve_time"].to_numpy(dtype=float)
-    return float(np.mean(times > tau)) if times.size else math.nan
+    """Share of the steps that missed the deadline ``tau`` [s]
+    (:func:`~qpbench.loop.metrics.missed_deadlines`; NaN without steps)."""
+    misses = missed_deadlines(record["solve_time"], tau)
+    return float(np.mean(misses)) if misses.size else math.nan
 
 
 def summary_row(sweep: Sweep, point: GridPoint, run: LoopRun) -> dict[str, Any]:

@@ -24,6 +24,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from qpbench.loop.metrics import missed_deadlines
 from qpbench.report.markdown import markdown_table, number
 from qpbench.report.stats import (
     MIN_SUCCESS,
@@ -71,9 +72,12 @@ def _misses(rows: pd.DataFrame) -> pd.Series:
         return pd.Series(np.nan, rows.index)
     if "deadline_miss" in rows and rows["deadline_miss"].notna().all():
         return rows["deadline_miss"].astype(bool)
-    runtime = rows["runtime"].astype(float)
-    tau = rows["tau"].astype(float) if "tau" in rows else pd.Series(np.nan, rows.index)
-    return ~(runtime <= tau)
+    tau = rows["tau"].astype(float)
+    # the one rule (no runtime: a miss), per row's own τ (NaN where a row has none)
+    return pd.Series(
+        [missed_deadlines([t], d)[0] for t, d in zip(rows["runtime"], tau, strict=True)],
+        index=rows.index,
+    )
 
 
 def start_comparison(df: pd.DataFrame) -> pd.DataFrame:

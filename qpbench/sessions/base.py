@@ -2,7 +2,8 @@
 
 An MPC loop keeps each solver's workspace from one step to the next, updates
 only the data (P's values, q, the bounds) and warm-starts from the previous
-step's primal-dual solution, shifted by one step along the horizon. A
+step's primal-dual solution (as it is, or shifted by one step along the horizon:
+:mod:`qpbench.sessions.warm_start`). A
 :class:`Session` is that, for one solver::
 
     session = open_session("osqp", first_problem, settings)

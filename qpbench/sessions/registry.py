@@ -55,6 +55,8 @@ def _qpoases(*args: Any, **kwargs: Any) -> Session:
     return QpoasesSession(*args, **kwargs)
 
 
+# the lazy openers say what their class says (casadi's conic sessions keep their workspace)
+_hpipm.native = _qpoases.native = True  # type: ignore[attr-defined]
 OPENERS.update(hpipm=_hpipm, qpoases=_qpoases)
 
 
@@ -98,6 +100,7 @@ def open_session(
 
 
 def is_native(solver: str) -> bool:
-    """Whether ``solver``'s adapter keeps a native workspace (class default)."""
+    """Whether ``solver``'s adapter keeps a native workspace (class default; the lazy
+    casadi openers carry their class's value, so this needs no casadi)."""
     opener = OPENERS.get(solver)
     return bool(getattr(opener, "native", False))

@@ -1,4 +1,4 @@
-"""The MPC warm start: the previous step's primal-dual solution, shifted one step.
+"""The MPC warm start: the previous step's primal-dual solution, as it is or shifted.
 
 At step ``k`` the solution of the RHC QP predicts the whole horizon; at step
 ``k+1`` the same plan, one step later, is a good first guess: every
@@ -12,10 +12,10 @@ on unshifted.
 
 Two modes, :data:`MODES`:
 
-``shifted``
-    shift every block by one step (the default);
 ``unshifted``
-    the previous solution as it is.
+    the previous solution as it is (the default, :data:`DEFAULT_WARM_MODE`);
+``shifted``
+    shift every block by one step.
 """
 
 from __future__ import annotations
