@@ -90,19 +90,9 @@ def _converged(scenario: Scenario) -> dict[str, Any]:
 #: Suffix of a config that hands its solver the sparse scheme (9), as in the report.
 SPARSE_SUFFIX = "-sparse"
 #: QP solvers in the closed loop at their defaults, each on every formulation the
-#: settings table (:data:`qpbench.solvers.settings.SOLVERS`) allows it, in table order.
-LOOP_QP_SOLVERS = (
-    "osqp",
-    "clarabel",
-    "proxqp",
-    "piqp",
-    "daqp",
-    "quadprog",
-    "highs",
-    "qpalm",
-    "hpipm",
-    "qpoases",
-)
+#: settings table (:data:`qpbench.solvers.settings.SOLVERS`) allows it, in table order:
+#: every entry with ``loop`` set (all but the neural solvers, which have their own).
+LOOP_QP_SOLVERS = tuple(name for name, info in SOLVERS.items() if info.loop)
 
 
 def _table_options(solver: str) -> Callable[[Scenario], dict[str, Any]]:

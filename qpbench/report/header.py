@@ -13,7 +13,8 @@ import pandas as pd
 
 from qpbench.report.inputs import Inputs
 from qpbench.report.markdown import markdown_table
-from qpbench.versions import describe_runs, git_commit, package_versions
+from qpbench.solvers.settings import solver_packages
+from qpbench.versions import VERSIONED_PACKAGES, describe_runs, git_commit, package_versions
 
 logger = logging.getLogger(__name__)
 
@@ -101,7 +102,9 @@ def section_header(
             "shift of geometric means",
         ],
     )
-    versions = pd.DataFrame({"version": package_versions()})
+    versions = pd.DataFrame(
+        {"version": package_versions([*VERSIONED_PACKAGES, *solver_packages()])}
+    )
     files = pd.DataFrame(inputs.files, columns=["file", "sha256"]).drop_duplicates()
     parts = [
         "# qpbench report\n",

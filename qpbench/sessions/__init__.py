@@ -3,7 +3,7 @@
 A session is opened once on the first QP of a chain of steps, keeps the
 solver's native workspace, and then, at every step, updates only the data and
 solves from a warm start (see :mod:`qpbench.sessions.base`). The warm start is
-the previous step's primal-dual solution, shifted one step along the horizon
+the previous step's primal-dual solution, as it is or shifted one step along the horizon
 (:mod:`qpbench.sessions.warm_start`).
 """
 

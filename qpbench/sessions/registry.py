@@ -23,6 +23,7 @@ from qpbench.sessions.piqp import PIQPSession
 from qpbench.sessions.proxqp import ProxQPSession
 from qpbench.sessions.quadprog import QuadprogSession
 from qpbench.sessions.rnn import RNNSession
+from qpbench.solvers.settings import SOLVERS, load_target
 
 logger = logging.getLogger(__name__)
 
@@ -93,14 +94,25 @@ def open_session(
         extras = dict(solver.extras)
         solver = solver.solver
     settings = dict(settings or {})
-    opener = OPENERS.get(solver) if function is None else None
+    opener = _opener(solver) if function is None else None
     if opener is None:
         return GenericSession(solver, first_problem, settings, function=function)
     return opener(first_problem, settings, **extras)
 
 
+def _opener(solver: str) -> Opener | None:
+    """The adapter of ``solver``: :data:`OPENERS`, else the settings registry's
+    ``session`` (imported on first use), else None (a generic session)."""
+    opener = OPENERS.get(solver)
+    if opener is None:
+        info = SOLVERS.get(solver)
+        if info is not None and info.session is not None:
+            opener = load_target(info.session)
+    return opener
+
+
 def is_native(solver: str) -> bool:
     """Whether ``solver``'s adapter keeps a native workspace (class default; the lazy
     casadi openers carry their class's value, so this needs no casadi)."""
-    opener = OPENERS.get(solver)
+    opener = _opener(solver)
     return bool(getattr(opener, "native", False))

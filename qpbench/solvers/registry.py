@@ -10,6 +10,8 @@ import qpsolvers.solvers as qps
 
 from .dnn import dnn_solve_problem
 from .rnn import rnn_solve_problem
+from .settings import SOLVERS as SETTINGS
+from .settings import load_target
 
 logger = logging.getLogger(__name__)
 
@@ -20,7 +22,8 @@ SOLVERS: dict[str, Callable[..., qpsolvers.Solution]] = {
 
 
 def register_solvers() -> list[str]:
-    """Add ``"rnn"`` and ``"dnn"`` to qpsolvers' registry (idempotent).
+    """Add ``"rnn"``, ``"dnn"`` and every solver of the settings registry with a
+    ``solve`` function to qpsolvers' registry (idempotent).
 
     After this, ``qpsolvers.solve_problem(problem, solver="rnn")`` works, and so
     does ``qpsolvers.solve_qp(..., solver="dnn")``.
@@ -30,17 +33,22 @@ def register_solvers() -> list[str]:
     :
         The names registered.
     """
-    for name, func in SOLVERS.items():
+    functions = dict(SOLVERS)
+    for name, info in SETTINGS.items():
+        if info.solve is not None and name not in functions:
+            functions[name] = load_target(info.solve)
+    for name, func in functions.items():
         qps.solve_function[name] = func
+        sparse = name in SETTINGS and SETTINGS[name].sparse
         for registry in (
             qps.available_solvers,
-            qps.dense_solvers,
+            qps.sparse_solvers if sparse else qps.dense_solvers,
             qpsolvers.available_solvers,
         ):
             if name not in registry:
                 registry.append(name)
-    logger.debug("registered %s with qpsolvers", sorted(SOLVERS))
-    return list(SOLVERS)
+    logger.debug("registered %s with qpsolvers", sorted(functions))
+    return list(functions)
 
 
 def register_mpc_solvers() -> list[str]:

@@ -59,7 +59,9 @@ the others are stopped by killing the worker process.
 
 from __future__ import annotations
 
+import importlib
 import logging
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -245,6 +247,22 @@ class SolverInfo:
     base_options
         Options given at every level, ``default`` included. They only switch
         on the solver's own timers (proxqp and piqp measure nothing otherwise).
+    solve
+        ``"module:function"``, a qpsolvers-style solve function that
+        :func:`qpbench.solvers.register_solvers` adds to qpsolvers under ``name``
+        (None: qpsolvers has the solver already).
+    session
+        ``"module:Class"``, the session adapter of a native workspace (None: the
+        adapter in :data:`qpbench.sessions.registry.OPENERS`, else a generic one).
+    color, marker
+        Matplotlib colour and marker in every figure (None: the palette's in
+        :mod:`qpbench.report.figures.style`, else a grey by name).
+    package
+        Distribution whose version the manifests and the report record (None: the
+        solver's package is listed there already).
+    loop
+        Whether ``qpbench loop`` gets the configs ``<name>`` (and ``<name>-sparse``)
+        at the solver's defaults (the neural solvers have their own configs).
     """
 
     name: str
@@ -257,6 +275,12 @@ class SolverInfo:
     time_limit_option: str | None = None
     formulations: tuple[str, ...] = ("condensed",)
     optional: bool = False
+    solve: str | None = None
+    session: str | None = None
+    color: str | None = None
+    marker: str | None = None
+    package: str | None = None
+    loop: bool = True
 
     def settings(self, level: SettingsLevel, time_limit: float | None = None) -> dict[str, Any]:
         """Keyword options for this solver at a settings level.
@@ -287,6 +311,8 @@ SOLVERS: dict[str, SolverInfo] = {
             solver_time=_attribute("solve_time"),  # its own timer, without setup
             iterations=_extras_key("iterations"),
             time_limit_option="time_limit",
+            solve="qpbench.solvers.rnn:rnn_solve_problem",
+            loop=False,  # its loop configs: rnn-realtime, rnn-converged
         ),
         SolverInfo(
             "dnn",
@@ -295,6 +321,8 @@ SOLVERS: dict[str, SolverInfo] = {
             solver_time=_attribute("solve_time"),  # its own timer, without setup
             iterations=_extras_key("iterations"),
             time_limit_option="time_limit",
+            solve="qpbench.solvers.dnn:dnn_solve_problem",
+            loop=False,  # its loop configs: dnn-realtime-*, dnn-converged
         ),
         SolverInfo(
             "osqp",
@@ -389,10 +417,41 @@ SOLVERS: dict[str, SolverInfo] = {
 }
 
 
+#: Environment variable: comma-separated modules imported with this one, each adding
+#: solvers with :func:`add_solver` (a solver kept outside the package, or a test's).
+SOLVER_MODULES_ENV = "QPBENCH_SOLVER_MODULES"
+
+
+def add_solver(info: SolverInfo) -> None:
+    """Add (or replace) a solver: its settings, solve function, session, colour and
+    loop config all come from ``info``. A permanent solver is an entry of
+    :data:`SOLVERS` instead."""
+    SOLVERS[info.name] = info
+
+
+def _import_solver_modules() -> None:
+    for module in filter(None, os.environ.get(SOLVER_MODULES_ENV, "").split(",")):
+        importlib.import_module(module.strip())
+
+
+_import_solver_modules()
+
+
 #: What ``qpbench solve`` runs without ``--solvers``: the solvers that need no extra.
 DEFAULT_SOLVERS: tuple[str, ...] = tuple(
     name for name, info in SOLVERS.items() if not info.optional
 )
+
+
+def solver_packages() -> list[str]:
+    """The distributions of the solvers that name one (:attr:`SolverInfo.package`)."""
+    return [info.package for info in SOLVERS.values() if info.package]
+
+
+def load_target(target: str) -> Any:
+    """The object named by ``"module:attribute"``."""
+    module, _, attribute = target.partition(":")
+    return getattr(importlib.import_module(module), attribute)
 
 
 def runs_on(name: str, formulation: str) -> bool:

@@ -27,6 +27,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from qpbench.loop.compare import CONFIGS
+from qpbench.solvers.settings import SOLVERS
 
 logger = logging.getLogger(__name__)
 
@@ -171,9 +172,13 @@ def legend_handles(solvers: list[str], starts: list[str]) -> list[Line2D]:
 
 def solver_style(solver: str) -> Style:
     """The colour and marker of ``solver`` (a stable grey one for an unknown name)."""
-    style = SOLVER_STYLES.get(solver) or SOLVER_STYLES.get(solver.removesuffix("-sparse"))
-    if style is not None:  # a solver on the sparse form (9) keeps its colour
+    base = solver.removesuffix("-sparse")  # a solver on the sparse form (9) keeps its colour
+    style = SOLVER_STYLES.get(solver) or SOLVER_STYLES.get(base)
+    if style is not None:
         return style
+    info = SOLVERS.get(base)  # a solver added to the registry with its own colour
+    if info is not None and info.color is not None:
+        return Style(info.color, info.marker or "o")
     return _OTHER_STYLES[zlib.crc32(solver.encode()) % len(_OTHER_STYLES)]
 
 
