@@ -1,26 +1,26 @@
-"""Progress bars: tqdm on a terminal, one plain line per stage elsewhere.
+"""Progress bars: tqdm on a terminal, nothing but the stage lines elsewhere.
 
 A tqdm bar redraws itself with carriage returns, which in a log file or a CI
 transcript become one long line of fragments. :func:`progress_bar` gives a tqdm
-bar when standard error is a terminal and otherwise a :class:`LineBar`, which
-counts silently and writes one line when it closes (``closed loop: 12/12 runs in
-34 s``). Both take the same calls (``update``, ``set_postfix_str``, ``close``,
-iteration, ``with``).
+bar when standard error is a terminal and otherwise a :class:`QuietBar`, which
+only counts: every command already prints one line per stage (``qpbench solve
+done in 24.3 s: ...``, ``[2/4] solving instances``), so a log gets exactly those
+lines and no carriage return. Both bars take the same calls (``update``,
+``reset``, ``set_postfix_str``, ``close``, iteration, ``with``).
 """
 
 from __future__ import annotations
 
 import logging
 import sys
-import time
 from collections.abc import Iterable, Iterator
 from typing import Any
 
 logger = logging.getLogger(__name__)
 
 
-class LineBar:
-    """A progress counter that writes one line to standard error when it closes.
+class QuietBar:
+    """A progress counter that writes nothing (standard error is not a terminal).
 
     Parameters
     ----------
@@ -28,43 +28,21 @@ class LineBar:
         Iterated through, counting each item (optional).
     total
         The expected count (optional).
-    desc
-        What is counted, e.g. ``"qpbench solve"``.
-    unit
-        The unit of one item, e.g. ``"solve"``.
-    leave
-        Write the line at all (tqdm's ``leave=False`` bars are inner ones: no line).
-    disable
-        Count nothing and write nothing.
     """
 
     def __init__(
-        self,
-        iterable: Iterable[Any] | None = None,
-        total: float | None = None,
-        desc: str = "",
-        unit: str = "it",
-        leave: bool = True,
-        disable: bool = False,
-        **_: Any,
+        self, iterable: Iterable[Any] | None = None, total: float | None = None, **_: Any
     ) -> None:
         self.iterable = iterable
         self.total = total
-        self.desc = desc
-        self.unit = unit
-        self.leave = leave
-        self.disable = disable
         self.n = 0
-        self.start = time.monotonic()
-        self.closed = False
 
     def __iter__(self) -> Iterator[Any]:
         for item in self.iterable or ():
             yield item
-            self.update(1)
-        self.close()  # as tqdm does at the end of its iterable
+            self.n += 1
 
-    def __enter__(self) -> LineBar:
+    def __enter__(self) -> QuietBar:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -75,40 +53,25 @@ class LineBar:
         self.n += int(n)
 
     def reset(self, total: float | None = None) -> None:
-        """Start counting again (the clock too), optionally with a new total."""
-        self.n, self.start = 0, time.monotonic()
+        """Start counting again, optionally with a new total."""
+        self.n = 0
         if total is not None:
             self.total = total
 
     def set_postfix_str(self, *_: Any, **__: Any) -> None:
-        """Ignored: nothing is redrawn."""
+        """Ignored: nothing is drawn."""
 
     def set_description(self, *_: Any, **__: Any) -> None:
-        """Ignored: nothing is redrawn."""
+        """Ignored: nothing is drawn."""
 
     def close(self) -> None:
-        """Write the line (once)."""
-        if self.closed:
-            return
-        self.closed = True
-        if self.disable or not self.leave:
-            return
-        of = f"/{int(self.total)}" if self.total is not None else ""
-        seconds = time.monotonic() - self.start
-        sys.stderr.write(f"{self.desc}: {self.n}{of} {self.unit}s in {seconds:.0f} s\n")
-        sys.stderr.flush()
+        """Nothing to release."""
 
 
-def progress_bar(
-    iterable: Iterable[Any] | None = None, *, disable: bool | None = False, **kwargs: Any
-) -> Any:
-    """A tqdm bar on a terminal, else a :class:`LineBar`; tqdm's arguments.
-
-    Off a terminal, ``disable=None`` (tqdm's "only on a terminal") still gives the
-    one line; ``disable=True`` gives nothing anywhere.
-    """
+def progress_bar(iterable: Iterable[Any] | None = None, **kwargs: Any) -> Any:
+    """A tqdm bar (tqdm's arguments) on a terminal, else a :class:`QuietBar`."""
     if not sys.stderr.isatty():
-        return LineBar(iterable, disable=bool(disable) if disable is not None else False, **kwargs)
+        return QuietBar(iterable, **kwargs)
     from tqdm import tqdm
 
-    return tqdm(iterable, disable=disable, **kwargs)
+    return tqdm(iterable, **kwargs)

@@ -1,29 +1,22 @@
-"""Registration of the neural solvers in qpsolvers' solver registry."""
+"""Registration of qpbench's solvers (rnn, dnn, hpipm, qpoases, added ones) in qpsolvers."""
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
 
 import qpsolvers
 import qpsolvers.solvers as qps
 
 from .dnn import dnn_solve_problem
 from .rnn import rnn_solve_problem
-from .settings import SOLVERS as SETTINGS
-from .settings import load_target
+from .settings import SOLVERS, load_target
 
 logger = logging.getLogger(__name__)
 
-SOLVERS: dict[str, Callable[..., qpsolvers.Solution]] = {
-    "rnn": rnn_solve_problem,
-    "dnn": dnn_solve_problem,
-}
-
 
 def register_solvers() -> list[str]:
-    """Add ``"rnn"``, ``"dnn"`` and every solver of the settings registry with a
-    ``solve`` function to qpsolvers' registry (idempotent).
+    """Add every solver of the registry (:data:`qpbench.solvers.settings.SOLVERS`) that
+    has a ``solve`` function, ``"rnn"`` and ``"dnn"`` first, to qpsolvers (idempotent).
 
     After this, ``qpsolvers.solve_problem(problem, solver="rnn")`` works, and so
     does ``qpsolvers.solve_qp(..., solver="dnn")``.
@@ -33,13 +26,12 @@ def register_solvers() -> list[str]:
     :
         The names registered.
     """
-    functions = dict(SOLVERS)
-    for name, info in SETTINGS.items():
-        if info.solve is not None and name not in functions:
-            functions[name] = load_target(info.solve)
+    functions = {
+        name: load_target(info.solve) for name, info in SOLVERS.items() if info.solve is not None
+    }
     for name, func in functions.items():
         qps.solve_function[name] = func
-        sparse = name in SETTINGS and SETTINGS[name].sparse
+        sparse = SOLVERS[name].sparse
         for registry in (
             qps.available_solvers,
             qps.sparse_solvers if sparse else qps.dense_solvers,
@@ -120,7 +112,7 @@ def warm_up() -> float:
         lb=np.array([-1.0, -1.0]),
         ub=np.array([1.0, 1.0]),
     )
-    for func in SOLVERS.values():
+    for func in (rnn_solve_problem, dnn_solve_problem):
         for settings in ({}, {"mode": "realtime"}, {"time_limit": 10.0}):
             func(problem, **settings)
     seconds = time.perf_counter() - start
