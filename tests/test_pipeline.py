@@ -38,3 +38,26 @@ def test_quick_all_writes_results_loops_and_report(tmp_path):
     assert again.returncode == 0, again.stderr
     assert "0 new rows" in again.stdout
     assert (rep / "again" / "report.md").is_file() and not (rep / "again" / "figures").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "out", "report"),
+    [
+        ([], "results", "results/report"),
+        (["--quick"], "results/quick", "results/quick/report"),
+        (["--report", "reports"], "results", "reports"),  # the committed one, on purpose
+        (["--out", "mine"], "mine", "mine/report"),
+    ],
+)
+def test_qpbench_all_writes_to_the_ignored_results_folder(monkeypatch, args, out, report):
+    from pathlib import Path
+
+    from qpbench import pipeline
+    from qpbench.cli.app import main
+
+    seen = []
+    monkeypatch.setattr(pipeline, "run_all", lambda config: seen.append(config) or 0)
+    assert main(["all", *args]) == 0
+    assert (seen[0].out, seen[0].report_dir) == (Path(out), Path(report))
+    ignored = (Path(__file__).resolve().parents[1] / ".gitignore").read_text().split()
+    assert "/results/" in ignored

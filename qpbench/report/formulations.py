@@ -77,7 +77,8 @@ def section_formulations(df: pd.DataFrame, level: str = "high") -> str:
         parts.append(
             markdown_table(
                 pd.DataFrame(table).set_index("solver"),
-                f"{family}: median cold runtime per formulation at {level}",
+                f"{family}: median cold runtime per formulation at {level}"
+                + (f" ({len(steps)} steps with both forms)" if steps else ""),
             )
         )
     return "\n".join(parts) + "\n"
