@@ -67,8 +67,8 @@ def family_sentences(df: pd.DataFrame) -> tuple[list[str], str]:
         infeasible = int(rows["infeasible_steps"].max())
         steps = int(rows["steps"].max())
         why = (
-            f" ({infeasible} of its {steps} steps are infeasible by design: there the "
-            'right answer is "not found" and the loop falls back)'
+            f"; {infeasible} of its {steps} steps are infeasible by design (the right "
+            'answer there is "not found", and the loop falls back)'
             if infeasible
             else ""
         )
