@@ -56,6 +56,14 @@ class Style:
     color: str
     marker: str
     linestyle: LineStyle = "-"
+    #: Marker face colour: None (filled in ``color``) or ``"none"`` (hollow: the solver
+    #: on the sparse scheme (9), beside the same solver on (10)).
+    face: str | None = None
+
+    @property
+    def markerface(self) -> str:
+        """The marker face colour for ``Axes.plot(..., mfc=...)``."""
+        return self.face or self.color
 
     def line(self) -> dict[str, LineStyle]:
         """Keyword arguments ``color``, ``marker``, ``linestyle`` for ``Axes.plot``."""
@@ -159,9 +167,10 @@ START_LINESTYLES: dict[str, LineStyle] = {"cold": "-", "warm": "--", "hot": ":"}
 def legend_handles(solvers: list[str], starts: list[str]) -> list[Line2D]:
     """Legend entries: one per solver (its colour and marker), then one per start (its
     line style, in grey), so that every line style drawn is in the legend."""
+    styles = {s: solver_style(s) for s in solvers}
     handles = [
-        Line2D([], [], color=solver_style(s).color, marker=solver_style(s).marker, ms=4, label=s)
-        for s in solvers
+        Line2D([], [], color=st.color, marker=st.marker, mfc=st.markerface, ms=4, label=s)
+        for s, st in styles.items()
     ]
     handles += [
         Line2D([], [], color="0.3", ls=START_LINESTYLES[start], lw=1.2, label=start)
@@ -172,13 +181,14 @@ def legend_handles(solvers: list[str], starts: list[str]) -> list[Line2D]:
 
 def solver_style(solver: str) -> Style:
     """The colour and marker of ``solver`` (a stable grey one for an unknown name)."""
-    base = solver.removesuffix("-sparse")  # a solver on the sparse form (9) keeps its colour
+    base = solver.removesuffix("-sparse")  # on the sparse form (9): its colour, hollow
+    face = "none" if base != solver else None
     style = SOLVER_STYLES.get(solver) or SOLVER_STYLES.get(base)
     if style is not None:
-        return style
+        return Style(style.color, style.marker, style.linestyle, face)
     info = SOLVERS.get(base)  # a solver added to the registry with its own colour
     if info is not None and info.color is not None:
-        return Style(info.color, info.marker or "o")
+        return Style(info.color, info.marker or "o", face=face)
     return _OTHER_STYLES[zlib.crc32(solver.encode()) % len(_OTHER_STYLES)]
 
 
