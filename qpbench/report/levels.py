@@ -14,7 +14,7 @@ import logging
 import pandas as pd
 
 from qpbench.report.inputs import LEVELS
-from qpbench.report.markdown import eps_text, markdown_table, number
+from qpbench.report.markdown import eps_text, markdown_table
 from qpbench.report.stats import (
     families,
     fmt_or_dash,
@@ -23,6 +23,7 @@ from qpbench.report.stats import (
     no_reference_stats,
     reference_solvers,
     solver_stats,
+    time_cell,
     winners,
 )
 
@@ -236,7 +237,7 @@ def section_no_reference(df: pd.DataFrame) -> str:
         "solver that claims **found** is wrong, unless its residuals are ≤ ε (then the "
         "QP may be feasible and the reference failed: see the next column); a timeout, error "
         "or crash is no answer either way. Time to answer: "
-        "the measured runtime, or the time limit where none was measured (timeout, crash).\n"
+        "the measured runtime; `>limit` where it reached the time limit (timeout, crash).\n"
     )
     table = no_reference_stats(missing)
     liars = table[table["found"] > 0]
@@ -260,8 +261,14 @@ def section_no_reference(df: pd.DataFrame) -> str:
                 f"**{v} (wrong)**" if v else "0" for v in table["found"].astype(int)
             ],
             "of which residuals ≤ ε": table["found_within_tol"].astype(str),
-            "time to answer median [ms]": [number(1e3 * v, ".3g") for v in table["time_median"]],
-            "max [ms]": [number(1e3 * v, ".3g") for v in table["time_max"]],
+            "time to answer median [ms]": [
+                time_cell(v, lim)
+                for v, lim in zip(table["time_median"], table["time_limit"], strict=True)
+            ],
+            "max [ms]": [
+                time_cell(v, lim)
+                for v, lim in zip(table["time_max"], table["time_limit"], strict=True)
+            ],
             "statuses": table["statuses"],
         }
     )

@@ -283,7 +283,7 @@ def no_reference_stats(df: pd.DataFrame) -> pd.DataFrame:
     all three residuals ≤ ε: a sign that the instance may be feasible after
     all); ``time_median``, ``time_max`` [s]: time to answer, the measured
     runtime, or the time limit where none was measured (timeout, crash);
-    ``statuses``.
+    ``time_limit`` [s]; ``statuses``.
     """
     out = []
     res_cols = ["primal_residual", "dual_residual", "duality_gap"]
@@ -308,6 +308,7 @@ def no_reference_stats(df: pd.DataFrame) -> pd.DataFrame:
                 "found_within_tol": int(within.sum()),
                 "time_median": float(t.median()),
                 "time_max": float(t.max()),
+                "time_limit": float(limit.max()) if limit.notna().any() else DEFAULT_TIME_LIMIT,
                 "statuses": ", ".join(f"{k} {v}" for k, v in status.value_counts().items()),
             }
         )
