@@ -35,9 +35,9 @@ from pathlib import Path
 
 # qpbench is imported before numpy: it makes BLAS single-threaded, as in the
 # worker processes (numpy fixes its thread count when it is first imported)
+from qpbench.bench.hot_vs_cold import load_window
 from qpbench.bench.results import load_results
 from qpbench.bench.runner import SolveConfig, run_solve
-from qpbench.bench.sessions import load_window
 from qpbench.sessions import WarmStarter, open_session
 from qpbench.sessions.warm_start import DEFAULT_WARM_MODE
 from qpbench.solvers import register_mpc_solvers, register_solvers, warm_up

@@ -18,7 +18,7 @@ import logging
 import sys
 from pathlib import Path
 
-from qpbench.bench.sessions import MODES, bench_window, load_window, summarize
+from qpbench.bench.hot_vs_cold import MODES, bench_window, load_window, summarize
 from qpbench.solvers.settings import LEVELS, SOLVERS, runs_on
 
 

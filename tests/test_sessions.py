@@ -165,7 +165,7 @@ def test_bench_window_compares_cold_and_hot() -> None:
     """The cold-vs-hot benchmark on the committed fig8 samples (a short window)."""
     from pathlib import Path
 
-    from qpbench.bench.sessions import bench_window, load_window, summarize
+    from qpbench.bench.hot_vs_cold import bench_window, load_window, summarize
 
     samples = Path(__file__).resolve().parents[1] / "problems" / "samples" / "fig8"
     window = load_window(samples, first=198, count=5)
