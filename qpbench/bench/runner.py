@@ -15,9 +15,10 @@ and each requested solver and settings level, the QP is solved
   takes them (:mod:`qpbench.bench.initvals`);
 - ``hot``: as an MPC loop runs the solver: each chain (scenario, solver, level)
   through one persistent session, in step order, warm-started from the
-  session's previous solution shifted one step along the horizon
-  (:mod:`qpbench.bench.chains`). ``runtime`` is the session's data update +
-  solve, one call per step; ``setup_time`` the session's setup.
+  session's previous solution, as it is (unshifted, the default of
+  :data:`qpbench.sessions.warm_start.DEFAULT_WARM_MODE`; :mod:`qpbench.bench.chains`).
+  ``runtime`` is the session's data update + solve, one call per step;
+  ``setup_time`` the session's setup.
 
 Every start runs as a chain of steps in step order, timed by one protocol
 (:mod:`qpbench.bench.chains`) in a worker process (:mod:`qpbench.bench.worker`)
@@ -482,7 +483,7 @@ def run_solve(config: SolveConfig) -> RunSummary:
     RunError
         When the solver worker cannot start (nothing of the run is stored).
     """
-    from tqdm import tqdm
+    from qpbench.progress import progress_bar
 
     config.validate()
     started = time.perf_counter()
@@ -506,7 +507,7 @@ def run_solve(config: SolveConfig) -> RunSummary:
     worker = Worker()
     # smoothing=0: the ETA from the average rate of the whole run; the solves differ
     # by orders of magnitude between families, so a recent-rate ETA misleads.
-    bar = tqdm(
+    bar = progress_bar(
         total=n_tasks,
         desc="qpbench solve",
         unit="solve",
@@ -533,6 +534,9 @@ def run_solve(config: SolveConfig) -> RunSummary:
         opened = open_instances(worker, config, to_open, cache, summary)
         if chains:
             noise.calibrate(worker, out, "solve", "before")
+        # the clock of the ETA starts with the first timed solve, not before the
+        # references and the calibration (minutes on a fresh run)
+        bar.reset(total=n_tasks)
         run_chains(worker, config, store, chains, opened, emit, cache)
         if chains:
             noise.calibrate(worker, out, "solve", "after")

@@ -92,19 +92,9 @@ def _converged(scenario: Scenario) -> dict[str, Any]:
 #: Suffix of a config that hands its solver the sparse scheme (9), as in the report.
 SPARSE_SUFFIX = "-sparse"
 #: QP solvers in the closed loop at their defaults, each on every formulation the
-#: settings table (:data:`qpbench.solvers.settings.SOLVERS`) allows it, in table order.
-LOOP_QP_SOLVERS = (
-    "osqp",
-    "clarabel",
-    "proxqp",
-    "piqp",
-    "daqp",
-    "quadprog",
-    "highs",
-    "qpalm",
-    "hpipm",
-    "qpoases",
-)
+#: settings table (:data:`qpbench.solvers.settings.SOLVERS`) allows it, in table order:
+#: every entry with ``loop`` set (all but the neural solvers, which have their own).
+LOOP_QP_SOLVERS = tuple(name for name, info in SOLVERS.items() if info.loop)
 
 
 def _table_options(solver: str) -> Callable[[Scenario], dict[str, Any]]:
@@ -438,9 +428,9 @@ def _compare_here(
     progress: bool,
 ) -> pd.DataFrame:
     """The runs ``todo`` one after the other, each in a child of this process."""
-    from tqdm import tqdm
+    from qpbench.progress import progress_bar
 
-    bar = tqdm(todo, desc="closed loop", unit="run", disable=not progress)
+    bar = progress_bar(todo, desc="closed loop", unit="run", disable=not progress)
     for scenario, config in bar:
         bar.set_postfix_str(f"{scenario.name} / {config.name}")
         row = run_config(scenario, config, out / LOOP_DIR / scenario.name, time_limit, stop)

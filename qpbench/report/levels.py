@@ -14,7 +14,7 @@ import logging
 import pandas as pd
 
 from qpbench.report.inputs import LEVELS
-from qpbench.report.markdown import markdown_table, number
+from qpbench.report.markdown import eps_text, markdown_table
 from qpbench.report.stats import (
     families,
     fmt_or_dash,
@@ -23,6 +23,7 @@ from qpbench.report.stats import (
     no_reference_stats,
     reference_solvers,
     solver_stats,
+    time_cell,
     winners,
 )
 
@@ -40,6 +41,23 @@ def level_tolerances(df: pd.DataFrame) -> dict[str, float]:
     if "success_tol" not in df:
         return {}
     return {str(k): float(v) for k, v in df.groupby("settings")["success_tol"].first().items()}
+
+
+def level_options(level: str, eps: float | None) -> str:
+    """What distinguishes a level: `` (ε = 0.001: eps_abs = ε, eps_rel = 0)``, or the
+    solvers' own default options for ``default``, which is judged at the same ε as ``low``."""
+    from qpbench.solvers.settings import LEVELS as SETTINGS_LEVELS
+
+    known = SETTINGS_LEVELS.get(level)
+    if known is None:
+        return f" (ε = {eps_text(eps)})" if eps else ""
+    eps = eps or known.success_tol
+    if known.eps_abs is None:
+        return f" (ε = {eps_text(eps)}: each solver's own default options, judged at ε)"
+    return (
+        f" (ε = {eps_text(eps)}: options eps_abs = {eps_text(known.eps_abs)}, eps_rel = 0, "
+        "in each solver's own names)"
+    )
 
 
 def ref_text(counts: dict[str, int]) -> str:
@@ -152,7 +170,7 @@ def section_levels(df: pd.DataFrame, shift: float) -> str:
         )
     for level in levels:
         eps = tol.get(level)
-        parts.append(f"### Settings `{level}`" + (f" (ε = {eps:g})" if eps else "") + "\n")
+        parts.append(f"### Settings `{level}`" + level_options(level, eps) + "\n")
         for fam in fams:
             rows = feasible[(feasible["scenario"] == fam) & (feasible["settings"] == level)]
             if rows.empty:
@@ -219,7 +237,7 @@ def section_no_reference(df: pd.DataFrame) -> str:
         "solver that claims **found** is wrong, unless its residuals are ≤ ε (then the "
         "QP may be feasible and the reference failed: see the next column); a timeout, error "
         "or crash is no answer either way. Time to answer: "
-        "the measured runtime, or the time limit where none was measured (timeout, crash).\n"
+        "the measured runtime; `>limit` where it reached the time limit (timeout, crash).\n"
     )
     table = no_reference_stats(missing)
     liars = table[table["found"] > 0]
@@ -243,8 +261,14 @@ def section_no_reference(df: pd.DataFrame) -> str:
                 f"**{v} (wrong)**" if v else "0" for v in table["found"].astype(int)
             ],
             "of which residuals ≤ ε": table["found_within_tol"].astype(str),
-            "time to answer median [ms]": [number(1e3 * v, ".3g") for v in table["time_median"]],
-            "max [ms]": [number(1e3 * v, ".3g") for v in table["time_max"]],
+            "time to answer median [ms]": [
+                time_cell(v, lim)
+                for v, lim in zip(table["time_median"], table["time_limit"], strict=True)
+            ],
+            "max [ms]": [
+                time_cell(v, lim)
+                for v, lim in zip(table["time_max"], table["time_limit"], strict=True)
+            ],
             "statuses": table["statuses"],
         }
     )
