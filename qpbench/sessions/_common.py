@@ -147,6 +147,97 @@ class Pattern:
         return spa.csc_matrix((values, self.rows.copy(), self.indptr.copy()), shape=self.shape)
 
 
+def unchanged(new: Any, old: Any) -> bool:
+    """Whether ``new`` holds the same values as ``old``: the same object, or equal arrays.
+
+    A loop that builds its constant blocks once hands the same object at every
+    step (the identity test is free); instances read from files are compared
+    once per step (a constraint block of the experiment's QP: about 20 µs).
+    """
+    if new is old:
+        return True
+    if new is None or old is None:
+        return False
+    if spa.issparse(new) or spa.issparse(old):
+        if not (spa.issparse(new) and spa.issparse(old)) or new.shape != old.shape:
+            return False
+        return (new != old).nnz == 0
+    return bool(np.shape(new) == np.shape(old) and np.array_equal(new, old))
+
+
+def changed_indices(new: np.ndarray, old: np.ndarray | None) -> np.ndarray | None:
+    """Indices where ``new`` differs from ``old`` (all of them without ``old``); None: none."""
+    if old is None or old.shape != new.shape:
+        return np.arange(new.size)
+    idx = np.flatnonzero(new != old)
+    return idx if idx.size else None
+
+
+class Gather:
+    """The values of a matrix at a :class:`Pattern`, by indices precomputed once.
+
+    A dense matrix is gathered by flat indices (``ravel()[flat]``); a CSC matrix
+    with the sparsity structure of the template (same ``indptr`` and
+    ``indices``) by positions in its ``data``. Anything else, or a pattern that
+    does not hold every entry of the matrix, goes through the checked
+    :meth:`Pattern.values`.
+
+    Parameters
+    ----------
+    pattern
+        The pattern to gather at.
+    template
+        A matrix of the chain (the first problem's), dense or sparse.
+    upper
+        Only the upper triangle counts (OSQP's and Clarabel's P).
+    """
+
+    def __init__(self, pattern: Pattern, template: Any, upper: bool = False) -> None:
+        self.pattern = pattern
+        self.upper = upper
+        self._flat: np.ndarray | None = None
+        self._data_pos: np.ndarray | None = None
+        self._indptr: np.ndarray | None = None
+        self._indices: np.ndarray | None = None
+        if spa.issparse(template):
+            csc = spa.csc_matrix(template)
+            if csc.has_canonical_format:
+                self._indptr, self._indices = csc.indptr.copy(), csc.indices.copy()
+                # position of each pattern entry in csc.data
+                cols = np.repeat(np.arange(csc.shape[1]), np.diff(csc.indptr))
+                keys = cols.astype(np.int64) * csc.shape[0] + csc.indices
+                want = pattern.cols * csc.shape[0] + pattern.rows
+                pos = np.searchsorted(keys, want)
+                ok = pos < keys.size
+                ok[ok] = keys[pos[ok]] == want[ok]
+                outside = keys.size - int(np.count_nonzero(ok))
+                if bool(np.all(ok)) and (upper or outside == 0):
+                    self._data_pos = pos
+        elif pattern.complete:
+            self._flat = pattern.rows * pattern.shape[1] + pattern.cols
+
+    def __call__(self, matrix: Any) -> np.ndarray:
+        """Entries of ``matrix`` at the pattern, in CSC order."""
+        if (
+            self._flat is not None
+            and isinstance(matrix, np.ndarray)
+            and matrix.shape == self.pattern.shape
+            and matrix.dtype == np.float64
+        ):
+            return np.ravel(matrix).take(self._flat)
+        if (
+            self._data_pos is not None
+            and spa.issparse(matrix)
+            and matrix.format == "csc"
+            and np.array_equal(matrix.indptr, self._indptr)
+            and np.array_equal(matrix.indices, self._indices)
+        ):
+            # same structure: every stored entry is in the pattern (with ``upper``,
+            # those below the diagonal are not read)
+            return matrix.data.take(self._data_pos)
+        return self.pattern.values(matrix, upper=self.upper)
+
+
 def constraint_patterns(
     A: Any, G: Any
 ) -> tuple[Pattern | None, Pattern | None, list[tuple[Pattern, int]], int]:

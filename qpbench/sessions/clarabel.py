@@ -11,6 +11,11 @@ does not create) and ``input_sparse_dropzeros = False``. If the installed
 version refuses the update, every step builds a new solver and ``native`` is
 False.
 
+As Clarabel's update example does, only changed values are sent, as
+``(indices, values)``: the gather indices of P and of A's entries in the
+stacked constraint matrix are computed once per session, and an RHC chain's
+constant G is never sent again (a new G sends the whole stack).
+
 Clarabel is an interior-point method and takes no initial point: a warm start
 is accepted and not used; what a session saves is the setup.
 
@@ -30,12 +35,15 @@ from qpsolvers import Problem, Solution
 
 from qpbench.sessions._common import (
     BaseSession,
+    Gather,
     Pattern,
     PatternChangedError,
     box_bounds,
+    changed_indices,
     constraint_patterns,
     copy_or_none,
     stack_patterns,
+    unchanged,
 )
 from qpbench.sessions.base import WarmStart
 
@@ -72,7 +80,13 @@ class ClarabelSession(BaseSession):
         if self._box_rows.shape[0]:
             blocks.append((self._box_pattern, offset))
         self._C_pattern, self._perm = stack_patterns(blocks, n)
-        Px = self._P_pattern.values(P, upper=True)
+        # gathers and update indices, computed once per session
+        self._P_gather = Gather(self._P_pattern, P, upper=True)
+        self._A_gather = None if A is None else Gather(self._A_pattern, A)
+        where = np.empty_like(self._perm)
+        where[self._perm] = np.arange(self._perm.size)
+        self._A_idx = where[: 0 if self._A_pattern is None else self._A_pattern.nnz]
+        Px = self._P_gather(P)
         Cx = self._C_values(problem)
         cones = []
         if self.shape.n_eq:
@@ -95,7 +109,9 @@ class ClarabelSession(BaseSession):
             settings,
         )
         self.native = bool(self._solver.is_data_update_allowed())
-        self._Px, self._Cx = Px, Cx
+        self._Px = Px
+        self._Ax = None if A is None else Cx[self._A_idx]
+        self._G = G
 
     def _C_values(self, problem: Problem) -> np.ndarray:
         parts = []
@@ -127,15 +143,25 @@ class ClarabelSession(BaseSession):
         if not self.native:
             self._setup(problem)
             return
-        Px = self._P_pattern.values(problem.P, upper=True)
-        Cx = self._C_values(problem)
-        kwargs = {"q": np.asarray(problem.q, dtype=float), "b": self._rhs(problem)}
-        if not np.array_equal(Px, self._Px):
-            kwargs["P"] = Px
+        kwargs: dict[str, object] = {"q": np.asarray(problem.q, dtype=float)}
+        kwargs["b"] = self._rhs(problem)
+        Px = self._P_gather(problem.P)
+        changed = changed_indices(Px, self._Px)
+        if changed is not None:
+            kwargs["P"] = Px if changed.size == Px.size else (changed, Px[changed])
             self._Px = Px
-        if not np.array_equal(Cx, self._Cx):
+        if not unchanged(problem.G, self._G):
+            # a new G (not in an RHC chain): every value of the stack
+            Cx = self._C_values(problem)
             kwargs["A"] = Cx
-            self._Cx = Cx
+            self._G = problem.G
+            self._Ax = None if problem.A is None else Cx[self._A_idx]
+        elif self._A_gather is not None:
+            Ax = self._A_gather(problem.A)
+            changed = changed_indices(Ax, self._Ax)
+            if changed is not None:  # only the entries of A that moved
+                kwargs["A"] = (self._A_idx[changed], Ax[changed])
+                self._Ax = Ax
         self._solver.update(**kwargs)
 
     def _solve(self, problem: Problem, warm: WarmStart | None) -> Solution:

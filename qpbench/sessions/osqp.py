@@ -19,6 +19,14 @@ value that is zero at one step is still in the pattern at the next; G's
 pattern is its nonzeros at the first step. A new nonzero outside the pattern
 makes the session set up afresh (counted in ``resetups``).
 
+As OSQP's documentation recommends for a sequence of QPs, an update sends
+only what changed: the gather indices of P and of A's rows in the stack are
+computed once per session; ``Px`` (with ``Px_idx`` when only some moved) and
+``Ax`` with ``Ax_idx`` hold just the changed values. In an RHC chain G is
+constant (the same object in a loop, equal values from files): the only
+constraint values sent are the 3 equality rows of (9e) (a new G sends the
+whole stack).
+
 Without a warm start, OSQP starts from its previous iterate (its own
 ``warm_starting`` setting, on by default), which is what a hot loop gets.
 """
@@ -35,11 +43,14 @@ from qpsolvers import Problem, Solution
 
 from qpbench.sessions._common import (
     BaseSession,
+    Gather,
     Pattern,
     box_bounds,
+    changed_indices,
     constraint_patterns,
     copy_or_none,
     stack_patterns,
+    unchanged,
     warm_parts,
 )
 from qpbench.sessions.base import WarmStart
@@ -64,7 +75,14 @@ class OSQPSession(BaseSession):
         if self.shape.box:
             blocks.append((Pattern.of(spa.eye(n, format="csc")), offset))
         self._C_pattern, self._perm = stack_patterns(blocks, n)
-        Px = self._P_pattern.values(P, upper=True)
+        # gathers and update indices, computed once per session
+        self._P_gather = Gather(self._P_pattern, P, upper=True)
+        self._A_gather = None if A is None else Gather(self._A_pattern, A)
+        where = np.empty_like(self._perm)
+        where[self._perm] = np.arange(self._perm.size)
+        n_A = 0 if self._A_pattern is None else self._A_pattern.nnz
+        self._A_idx = where[:n_A]  # positions of A's entries in the stacked values
+        Px = self._P_gather(P)
         Cx = self._C_values(problem)
         lower, upper = self._bounds(problem)
         settings = {"verbose": False, **self.settings}
@@ -77,7 +95,9 @@ class OSQPSession(BaseSession):
             u=upper,
             **settings,
         )
-        self._Px, self._Cx = Px, Cx
+        self._Px = Px
+        self._Ax = None if A is None else Cx[self._A_idx]
+        self._G = G
 
     def _C_values(self, problem: Problem) -> np.ndarray:
         parts = []
@@ -110,16 +130,27 @@ class OSQPSession(BaseSession):
         return np.concatenate(lows), np.concatenate(ups)
 
     def _update(self, problem: Problem) -> None:
-        Px = self._P_pattern.values(problem.P, upper=True)
-        Cx = self._C_values(problem)
         lower, upper = self._bounds(problem)
         kwargs: dict[str, Any] = {"q": np.asarray(problem.q, dtype=float), "l": lower, "u": upper}
-        if not np.array_equal(Px, self._Px):
-            kwargs["Px"] = Px
+        Px = self._P_gather(problem.P)
+        changed = changed_indices(Px, self._Px)
+        if changed is not None:
+            kwargs["Px"] = Px if changed.size == Px.size else Px[changed]
+            if changed.size != Px.size:
+                kwargs["Px_idx"] = changed
             self._Px = Px
-        if not np.array_equal(Cx, self._Cx):
-            kwargs["Ax"] = Cx
-            self._Cx = Cx
+        if not unchanged(problem.G, self._G):
+            # a new G (not in an RHC chain): send every value of the stack
+            kwargs["Ax"] = self._C_values(problem)
+            self._G = problem.G
+            self._Ax = None if problem.A is None else kwargs["Ax"][self._A_idx]
+        elif self._A_gather is not None:
+            Ax = self._A_gather(problem.A)
+            changed = changed_indices(Ax, self._Ax)
+            if changed is not None:  # only the rows of A that moved (the Jacobian's)
+                kwargs["Ax"] = Ax[changed]
+                kwargs["Ax_idx"] = self._A_idx[changed]
+                self._Ax = Ax
         self._solver.update(**kwargs)
 
     def _solve(self, problem: Problem, warm: WarmStart | None) -> Solution:
