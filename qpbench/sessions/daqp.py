@@ -19,6 +19,11 @@ or dual iterate to pass on ``update``. So:
 - with another one, the working set is the rows whose (shifted) multiplier is
   nonzero: ``z > 0`` and ``z_box > 0`` active at the upper bound, ``z_box < 0``
   at the lower one.
+
+The constraint matrix and bound vectors are buffers of the session: the
+block of G is written at the setup (and again only if a problem brings a
+different G), and each step writes just the equality rows, ``b`` and ``h``
+into them before ``update``.
 """
 
 from __future__ import annotations
@@ -29,7 +34,14 @@ from ctypes import c_int
 import numpy as np
 from qpsolvers import Problem, Solution
 
-from qpbench.sessions._common import BaseSession, as_dense, box_bounds, copy_or_none, warm_parts
+from qpbench.sessions._common import (
+    BaseSession,
+    as_dense,
+    box_bounds,
+    copy_or_none,
+    unchanged,
+    warm_parts,
+)
 from qpbench.sessions.base import WarmStart
 
 logger = logging.getLogger(__name__)
@@ -44,25 +56,23 @@ class DAQPSession(BaseSession):
     name = "daqp"
     native = True
 
-    def _data(
-        self, problem: Problem
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _fill(self, problem: Problem, constant: bool) -> None:
+        """Write ``problem``'s data into the session's buffers (the G block unless ``constant``)."""
         s = self.shape
-        rows = [m for m in (as_dense(problem.G), as_dense(problem.A)) if m is not None]
-        Atot = np.vstack(rows) if rows else np.zeros((0, s.n))
         ms = s.n if s.box else 0
-        upper = np.full(ms + s.n_ineq + s.n_eq, _BIG)
-        lower = np.full(ms + s.n_ineq + s.n_eq, -_BIG)
+        if not constant and s.n_ineq:
+            self._Atot[: s.n_ineq] = problem.G
+            self._G = problem.G
+        if s.n_eq:
+            self._Atot[s.n_ineq :] = problem.A
+            self._upper[ms + s.n_ineq :] = problem.b
+            self._lower[ms + s.n_ineq :] = problem.b
+        if s.n_ineq:
+            self._upper[ms : ms + s.n_ineq] = problem.h
         lb, ub = box_bounds(problem)
         if lb is not None and ub is not None:
-            upper[:ms] = np.minimum(ub, _BIG)
-            lower[:ms] = np.maximum(lb, -_BIG)
-        if s.n_ineq:
-            upper[ms : ms + s.n_ineq] = problem.h
-        if s.n_eq:
-            upper[ms + s.n_ineq :] = problem.b
-            lower[ms + s.n_ineq :] = problem.b
-        return as_dense(problem.P), np.asarray(problem.q, dtype=float), Atot, upper, lower
+            self._upper[:ms] = np.minimum(ub, _BIG)
+            self._lower[:ms] = np.maximum(lb, -_BIG)
 
     def _base_sense(self) -> np.ndarray:
         s = self.shape
@@ -74,25 +84,37 @@ class DAQPSession(BaseSession):
     def _setup(self, problem: Problem) -> None:
         import daqp
 
+        s = self.shape
+        ms = s.n if s.box else 0
+        # buffers written in place at every step: the constant block of G once
+        self._Atot = np.zeros((s.n_ineq + s.n_eq, s.n))
+        self._upper = np.full(ms + s.n_ineq + s.n_eq, _BIG)
+        self._lower = np.full(ms + s.n_ineq + s.n_eq, -_BIG)
+        self._G = None
+        self._fill(problem, constant=False)
+        self._last_duals: tuple | None = None
         self._model = daqp.Model()
-        H, f, Atot, upper, lower = self._data(problem)
-        code = self._model.setup(H, f, Atot, upper, lower, self._base_sense())
+        H = as_dense(problem.P)
+        f = np.asarray(problem.q, dtype=float)
+        code = self._model.setup(H, f, self._Atot, self._upper, self._lower, self._base_sense())
         code = code[0] if isinstance(code, tuple) else code
         if code < 0:
             raise RuntimeError(f"daqp setup failed with exit flag {code}")
         settings = dict(self._model.settings)
         settings.update(self.settings)
         self._model.settings = settings
-        self._Atot = Atot
         # DAQP may keep pointers into the arrays it was given: keep them alive
-        self._keep: tuple = (H, f, Atot, upper, lower)
+        self._keep: tuple = (H, f)
 
     def _update(self, problem: Problem) -> None:
-        H, f, Atot, upper, lower = self._data(problem)
-        A_new = None if np.array_equal(Atot, self._Atot) else Atot
-        self._Atot = Atot
-        self._model.update(H=H, f=f, A=A_new, bupper=upper, blower=lower)
-        self._keep = (H, f, Atot, upper, lower)
+        constant = unchanged(problem.G, self._G)
+        self._fill(problem, constant)
+        H = as_dense(problem.P)
+        f = np.asarray(problem.q, dtype=float)
+        # A is the buffer whose G block stays; an RHC chain only moves its (9e) rows
+        A = self._Atot if (self.shape.n_eq or not constant) else None
+        self._model.update(H=H, f=f, A=A, bupper=self._upper, blower=self._lower)
+        self._keep = (H, f)
 
     def _working_set(self, warm: WarmStart) -> np.ndarray | None:
         s = self.shape
@@ -111,7 +133,7 @@ class DAQPSession(BaseSession):
     def _is_last_result(self, warm: WarmStart) -> bool:
         """Whether ``warm``'s multipliers are the last solve's (its working set is kept)."""
         _, _, z0, zb0 = warm_parts(warm, self.shape)
-        last = getattr(self, "_last_duals", None)
+        last = self._last_duals
         if last is None:
             return False
         return all(

@@ -1,4 +1,8 @@
-"""PIQP session: a ``piqp.DenseSolver``, ``setup`` once, then ``update``.
+"""PIQP session: a ``piqp.DenseSolver`` or ``SparseSolver``, ``setup`` once, then ``update``.
+
+A problem with CSC matrices (the sparse form (9)) gets ``piqp.SparseSolver``
+(as a cold qpsolvers call does), a dense one ``piqp.DenseSolver`` with
+column-major arrays, the order of the binding's Eigen matrices.
 
 API: https://predict-epfl.github.io/piqp/interfaces/python/ (piqp >= 0.6:
 ``setup(P, c, A, b, G, h_l, h_u, x_l, x_u)``). Here ``h_l`` is left out
@@ -20,31 +24,50 @@ import logging
 from types import SimpleNamespace
 
 import numpy as np
+import scipy.sparse as spa
 from qpsolvers import Problem, Solution
 
-from qpbench.sessions._common import BaseSession, as_dense, box_bounds, copy_or_none
+from qpbench.sessions._common import BaseSession, as_dense, box_bounds, copy_or_none, unchanged
 from qpbench.sessions.base import WarmStart
 
 logger = logging.getLogger(__name__)
+
+
+def _fortran(matrix: object) -> np.ndarray:
+    """A column-major float copy (a view if it already is one)."""
+    return np.asfortranarray(as_dense(matrix))
+
 
 _INFO = ("iter", "run_time", "setup_time", "update_time", "solve_time", "status")
 
 
 class PIQPSession(BaseSession):
-    """A native dense PIQP workspace."""
+    """A native PIQP workspace: dense for a dense problem, sparse for a CSC one."""
 
     name = "piqp"
     native = True
 
-    def _data(self, problem: Problem) -> dict[str, np.ndarray | None]:
+    def _data(self, problem: Problem, with_G: bool = True) -> dict[str, object]:
         n = self.shape.n
         lb, ub = box_bounds(problem)
+        if self._sparse:
+            empty: object = spa.csc_matrix((0, n))
+            P = spa.csc_matrix(problem.P)
+            A = empty if problem.A is None else spa.csc_matrix(problem.A)
+            G = empty if problem.G is None or not with_G else spa.csc_matrix(problem.G)
+        else:
+            # the binding's Eigen matrices are column-major: a C-ordered array is
+            # copied on every call (measured: 4.8 against 5.0-5.4 ms per step)
+            P = np.asfortranarray(as_dense(problem.P))
+            A = np.zeros((0, n), order="F") if problem.A is None else _fortran(problem.A)
+            G = None if problem.G is None or not with_G else _fortran(problem.G)
+            G = np.zeros((0, n), order="F") if G is None else G
         return {
-            "P": as_dense(problem.P),
+            "P": P,
             "c": np.asarray(problem.q, dtype=float),
-            "A": as_dense(problem.A) if problem.A is not None else np.zeros((0, n)),
+            "A": A,
             "b": np.asarray(problem.b, dtype=float) if problem.b is not None else np.zeros(0),
-            "G": as_dense(problem.G) if problem.G is not None else np.zeros((0, n)),
+            "G": G,
             "h_u": np.asarray(problem.h, dtype=float) if problem.h is not None else np.zeros(0),
             "x_l": lb,
             "x_u": ub,
@@ -54,7 +77,8 @@ class PIQPSession(BaseSession):
         import piqp
 
         self._piqp = piqp
-        self._solver = piqp.DenseSolver()
+        self._sparse = spa.issparse(problem.P)
+        self._solver = piqp.SparseSolver() if self._sparse else piqp.DenseSolver()
         defaults: dict[str, object] = {"verbose": False}
         if hasattr(self._solver.settings, "preconditioner_reuse_on_update"):
             defaults["preconditioner_reuse_on_update"] = True
@@ -64,16 +88,18 @@ class PIQPSession(BaseSession):
         self._solver.setup(
             d["P"], d["c"], d["A"], d["b"], d["G"], None, d["h_u"], d["x_l"], d["x_u"]
         )
-        self._G = d["G"]
+        self._G = problem.G
 
     def _update(self, problem: Problem) -> None:
-        d = self._data(problem)
-        if np.array_equal(d["G"], self._G):
-            d["G"] = None
-        else:
-            self._G = d["G"]
+        constant = unchanged(problem.G, self._G)
+        self._G = problem.G
+        d = self._data(problem, with_G=not constant)
+        if constant:
+            d["G"] = None  # an RHC chain's constant G: not converted nor sent again
         if self.shape.n_eq == 0:
             d["A"] = d["b"] = None
+        if self.shape.n_ineq == 0:
+            d["G"] = d["h_u"] = None
         self._solver.update(**d)
 
     def _solve(self, problem: Problem, warm: WarmStart | None) -> Solution:

@@ -1,6 +1,10 @@
-"""ProxQP session: a dense ``proxsuite.proxqp.dense.QP``, ``init`` once, then ``update``.
+"""ProxQP session: a ``proxsuite.proxqp`` dense or sparse ``QP``, ``init`` once, then ``update``.
 
-API: https://simple-robotics.github.io/proxsuite/ (Python ``proxqp.dense.QP``).
+API: https://simple-robotics.github.io/proxsuite/ (Python ``proxqp.dense.QP``,
+``proxqp.sparse.QP``). A problem with CSC matrices (the sparse form (9)) gets
+the sparse backend, as a cold qpsolvers call does, with the box as rows of C
+(``C = [G; I]``, ``l = [-∞; lb]``, ``u = [h; ub]``); a dense one gets the dense
+backend :data:`DENSE_BACKEND` (chosen by measurement, below).
 The model is ``min ½xᵀHx + gᵀx`` s.t. ``Ax = b``, ``l ≤ Cx ≤ u`` and, with
 ``box_constraints=True``, ``l_box ≤ x ≤ u_box``. Here ``H = P``, ``g = q``,
 ``C = G`` with ``l = -∞``, ``u = h``, and qpsolvers' bounds go to proxsuite's
@@ -31,9 +35,17 @@ import logging
 from types import SimpleNamespace
 
 import numpy as np
+import scipy.sparse as spa
 from qpsolvers import Problem, Solution
 
-from qpbench.sessions._common import BaseSession, as_dense, box_bounds, copy_or_none, warm_parts
+from qpbench.sessions._common import (
+    BaseSession,
+    as_dense,
+    box_bounds,
+    copy_or_none,
+    unchanged,
+    warm_parts,
+)
 from qpbench.sessions.base import WarmStart
 
 logger = logging.getLogger(__name__)
@@ -41,61 +53,125 @@ logger = logging.getLogger(__name__)
 _INFO = ("iter", "iter_ext", "run_time", "setup_time", "solve_time", "status", "mu_updates")
 
 
+#: The session's dense backend unless the settings name one (``dense_backend``).
+#: Measured on the experiment's QP (10) (n = 84, 3 equalities, 588 rows of G),
+#: steps 5001-5199 at ``high``, update + solve warm from the previous result,
+#: one process, best of 3 passes: PrimalDualLDLT 0.85-0.96 ms (4 iterations),
+#: PrimalLDLT 1.55-1.58 ms (6), Automatic (which picks PrimalLDLT here)
+#: 1.33-1.65 ms (6). PrimalDualLDLT factorizes the KKT system with the active
+#: rows and updates it by rank one as the active set changes; PrimalLDLT forms
+#: ``H + ρI + Cᵀ diag(1/μ) C`` and is meant for many more variables than
+#: active constraints, which is not the shape of an RHC QP.
+DENSE_BACKEND = "PrimalDualLDLT"
+
+
 class ProxQPSession(BaseSession):
-    """A native dense ProxQP workspace."""
+    """A native ProxQP workspace: dense for a dense problem, sparse for a CSC one."""
 
     name = "proxqp"
     native = True
 
-    def _data(self, problem: Problem) -> dict[str, np.ndarray | None]:
-        lb, ub = box_bounds(problem)
+    def _rows(self, problem: Problem) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """``(l, u)`` of the inequality rows (the sparse form: then the box rows)."""
         h = None if problem.h is None else np.asarray(problem.h, dtype=float)
-        return {
+        if not self._sparse or not self.shape.box:
+            return (None if h is None else np.full(h.shape, -np.inf)), h
+        lb, ub = box_bounds(problem)
+        if h is None:
+            return lb, ub
+        return np.concatenate([np.full(h.shape, -np.inf), lb]), np.concatenate([h, ub])
+
+    def _dense_data(self, problem: Problem) -> dict[str, np.ndarray | None]:
+        l_rows, u_rows = self._rows(problem)
+        data = {
             "H": as_dense(problem.P),
             "g": np.asarray(problem.q, dtype=float),
             "A": as_dense(problem.A),
             "b": None if problem.b is None else np.asarray(problem.b, dtype=float),
             "C": as_dense(problem.G),
-            "l": None if h is None else np.full(h.shape, -np.inf),
-            "u": h,
-            "l_box": lb,
-            "u_box": ub,
+            "l": l_rows,
+            "u": u_rows,
         }
+        if self.shape.box:
+            data["l_box"], data["u_box"] = box_bounds(problem)
+        return data
+
+    def _sparse_data(self, problem: Problem) -> dict[str, object]:
+        l_rows, u_rows = self._rows(problem)
+        n = self.shape.n
+        return {
+            "H": spa.csc_matrix(problem.P),
+            "g": np.asarray(problem.q, dtype=float),
+            "A": None if problem.A is None else spa.csc_matrix(problem.A),
+            "b": None if problem.b is None else np.asarray(problem.b, dtype=float),
+            "C": self._sparse_C(problem.G, n),
+            "l": l_rows,
+            "u": u_rows,
+        }
+
+    def _sparse_C(self, G: object, n: int) -> spa.csc_matrix | None:
+        """``[G; I]`` (the box as rows, as qpsolvers' cold call builds it), CSC."""
+        blocks = [] if G is None else [spa.csc_matrix(G)]
+        if self.shape.box:
+            blocks.append(spa.eye(n, format="csc"))
+        return spa.vstack(blocks, format="csc") if blocks else None
 
     def _setup(self, problem: Problem) -> None:
         from proxsuite import proxqp
 
         self._proxqp = proxqp
         s = self.shape
-        self._qp = proxqp.dense.QP(s.n, s.n_eq, s.n_ineq, s.box)
-        for key, value in {"verbose": False, **self.settings}.items():
+        settings = {"verbose": False, **self.settings}
+        backend = settings.pop("dense_backend", DENSE_BACKEND)
+        self._sparse = spa.issparse(problem.P)
+        if self._sparse:
+            n_rows = s.n_ineq + (s.n if s.box else 0)
+            self._qp = proxqp.sparse.QP(s.n, s.n_eq, n_rows)
+            data = self._sparse_data(problem)
+        else:
+            self._qp = proxqp.dense.QP(
+                s.n,
+                s.n_eq,
+                s.n_ineq,
+                s.box,
+                proxqp.dense.HessianType.Dense,
+                getattr(proxqp.dense.DenseBackend, str(backend)),
+            )
+            data = self._dense_data(problem)
+        for key, value in settings.items():
             setattr(self._qp.settings, key, value)
-        data = self._data(problem)
-        if not s.box:
-            data.pop("l_box")
-            data.pop("u_box")
         self._qp.init(**data)
-        self._C = data["C"]
+        self._G = problem.G
         self._solved_once = False
         self._last: tuple | None = None
 
     def _update(self, problem: Problem) -> None:
         # proxsuite's update() acts on the initial guess set at that moment: with
         # WARM_START_WITH_PREVIOUS_RESULT it keeps the last result and the proximal
-        # parameters (6-8 iterations per mid-path experiment step at `high`); with
-        # any other guess it resets them (10), whatever is set before solve().
+        # parameters (4 iterations per mid-path experiment step at `high`); with
+        # any other guess it resets them, whatever is set before solve().
         if self._solved_once:
             self._qp.settings.initial_guess = (
                 self._proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             )
-        data = self._data(problem)
-        if not self.shape.box:
-            data.pop("l_box")
-            data.pop("u_box")
-        if self._C is not None and np.array_equal(data["C"], self._C):
-            data["C"] = None  # unchanged: no copy
-        else:
-            self._C = data["C"]
+        constant = unchanged(problem.G, self._G)
+        self._G = problem.G
+        if self._sparse:
+            l_rows, u_rows = self._rows(problem)
+            self._qp.update(
+                H=problem.P,
+                g=np.asarray(problem.q, dtype=float),
+                A=problem.A,
+                b=None if problem.b is None else np.asarray(problem.b, dtype=float),
+                C=None if constant else self._sparse_C(problem.G, self.shape.n),
+                l=l_rows,
+                u=u_rows,
+            )
+            return
+        data = self._dense_data(problem)
+        data["l"] = None  # the rows of G have l = -∞ at every step: not sent again
+        if constant:
+            data["C"] = None  # an RHC chain's constant G: not copied again
         self._qp.update(**data)
 
     def _is_last_result(self, x0: np.ndarray, y0: object, z0: object, zb0: object) -> bool:
