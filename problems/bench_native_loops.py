@@ -38,7 +38,7 @@ import numpy as np
 import scipy.sparse as spa
 from qpsolvers import Problem
 
-from qpbench.instances.load import load_problem
+from qpbench.instances.load import InstanceCache
 from qpbench.sessions import WarmStarter, open_session
 from qpbench.solvers.settings import LEVELS, SOLVERS
 
@@ -101,7 +101,7 @@ def osqp_loop(problems: list[Problem], options: dict[str, Any]) -> list[Step]:
         verbose=False,
         **options,
     )
-    solver.solve()
+    solver.solve(raise_error=False)
 
     def step(p: Problem) -> np.ndarray:
         lower[:me] = p.b
@@ -113,7 +113,7 @@ def osqp_loop(problems: list[Problem], options: dict[str, Any]) -> list[Step]:
             Ax=p.A.ravel()[A_flat],
             Ax_idx=A_idx,
         )
-        return solver.solve().x
+        return solver.solve(raise_error=False).x
 
     return _timed(step, problems)
 
@@ -358,7 +358,8 @@ def options_for(solver: str, level: str) -> dict[str, Any]:
 def load_steps(directory: Path, first: int, last: int, sparse: bool) -> list[Problem]:
     """Steps ``first..last`` of a dumped scenario, dense (10) or sparse (9) files."""
     suffix = ".sparse.npz" if sparse else ".npz"
-    return [load_problem(directory / f"step_{k:05d}{suffix}") for k in range(first, last + 1)]
+    cache = InstanceCache()  # as ``qpbench solve`` reads them: one shared array for G
+    return [cache.get(directory / f"step_{k:05d}{suffix}")[0] for k in range(first, last + 1)]
 
 
 def compare(
@@ -377,19 +378,19 @@ def compare(
                 native = NATIVES[label]
                 problems = forms[native.sparse]
                 options = options_for(native.solver, level)
-                for kind, run in (
-                    ("adapter", lambda: adapter_loop(native.solver, problems, options)),
-                    ("native", lambda: native.loop(problems, options)),
-                ):
-                    steps = run()
-                    median = float(np.median([t for t, _ in steps]))
-                    key = (label, kind)
-                    best[key] = min(best.get(key, np.inf), median)
+                for kind in ("adapter", "native"):
                     if kind == "adapter":
+                        steps = adapter_loop(native.solver, problems, options)
                         xa = [x for _, x in steps]
                     else:
-                        gap = max(float(np.max(np.abs(a - b))) for a, (_, b) in zip(xa, steps))
+                        steps = native.loop(problems, options)
+                        gap = max(
+                            float(np.max(np.abs(a - b)))
+                            for a, (_, b) in zip(xa, steps, strict=True)
+                        )
                         gaps[label] = max(gaps.get(label, 0.0), gap)
+                    median = float(np.median([t for t, _ in steps]))
+                    best[(label, kind)] = min(best.get((label, kind), np.inf), median)
         for label in labels:
             a, n = best[(label, "adapter")], best[(label, "native")]
             rows.append(

@@ -115,6 +115,50 @@ def _nbytes(problem: Problem, meta: dict[str, np.ndarray]) -> int:
     return total
 
 
+class SharedBlocks:
+    """One array per distinct constant matrix (G) across the steps of a chain.
+
+    A closed loop hands its solver the same G object at every step (the RHC
+    builder builds it once); files read back give a new, equal array per step.
+    Handing back the first equal array restores what the loop does: sessions
+    tell an unchanged G by identity, at no cost in the timed update, and the
+    cache keeps one copy (G is 588×84 of the 84×84 experiment QP).
+    Matches are found by a fingerprint and confirmed with ``np.array_equal``.
+    """
+
+    KEYS = ("G",)
+    #: Distinct arrays remembered at most (a scheme whose G moves at every step
+    #: shares nothing and must not keep every step's G alive).
+    LIMIT = 16
+
+    def __init__(self) -> None:
+        self._seen: dict[tuple, list[np.ndarray]] = {}
+        self._count = 0
+
+    def share(self, problem: Problem) -> None:
+        """Replace ``problem``'s G by an equal array seen before (in place)."""
+        for key in self.KEYS:
+            value = getattr(problem, key, None)
+            if not isinstance(value, np.ndarray) or value.size == 0:
+                continue
+            flat = value.ravel()
+            tag = (
+                key,
+                value.shape,
+                float(flat.sum()),
+                float(flat[:: max(1, flat.size // 64)].sum()),
+            )
+            same = self._seen.setdefault(tag, [])
+            for old in same:
+                if np.array_equal(old, value):
+                    setattr(problem, key, old)
+                    break
+            else:
+                if self._count < self.LIMIT:
+                    same.append(value)
+                    self._count += 1
+
+
 class InstanceCache:
     """Validated instances kept in memory, least recently used out first.
 
@@ -132,6 +176,7 @@ class InstanceCache:
         self.budget = budget
         self._entries: OrderedDict[Path, tuple[tuple[Problem, dict, str], int]] = OrderedDict()
         self._used = 0
+        self._shared = SharedBlocks()
 
     def get(self, path: Path | str) -> tuple[Problem, dict[str, np.ndarray], str]:
         """:func:`load_instance` of ``path``, from memory when it was read before."""
@@ -141,6 +186,7 @@ class InstanceCache:
             self._entries.move_to_end(key)
             return hit[0]
         loaded = load_instance(key)
+        self._shared.share(loaded[0])
         size = _nbytes(loaded[0], loaded[1])
         if size <= self.budget:
             self._entries[key] = (loaded, size)

@@ -286,7 +286,9 @@ def warm_parts(
     def fit(v: np.ndarray | None, size: int) -> np.ndarray | None:
         if v is None:
             return None
-        v = np.asarray(v, dtype=float).reshape(-1)
+        v = np.asarray(v, dtype=float)
+        if v.ndim != 1:
+            v = v.reshape(-1)  # a 1-D array stays the same object (sessions test identity)
         return v if v.size == size and bool(np.all(np.isfinite(v))) else None
 
     return (

@@ -137,7 +137,9 @@ class DAQPSession(BaseSession):
         if last is None:
             return False
         return all(
-            (a is None and (b is None or not b.size)) or (a is not None and np.array_equal(a, b))
+            (a is None and (b is None or not b.size))
+            or a is b
+            or (a is not None and np.array_equal(a, b))
             for a, b in zip((z0, zb0), last, strict=True)
         )
 

@@ -50,7 +50,8 @@ from qpbench.sessions.base import WarmStart
 
 logger = logging.getLogger(__name__)
 
-_INFO = ("iter", "iter_ext", "run_time", "setup_time", "solve_time", "status", "mu_updates")
+#: What is read from proxsuite's info after each solve (each read is a call).
+_INFO = ("iter", "run_time", "status")
 
 
 #: The session's dense backend unless the settings name one (``dense_backend``).
@@ -180,7 +181,7 @@ class ProxQPSession(BaseSession):
         if not self._solved_once or last is None:
             return False
         return all(
-            a is None or (b is not None and np.array_equal(a, b))
+            a is None or a is b or (b is not None and np.array_equal(a, b))
             for a, b in zip((x0, y0, z0, zb0), last, strict=True)
         )
 
