@@ -16,6 +16,7 @@ from qpbench.report.inputs import load_inputs
 from qpbench.report.levels import section_levels, section_no_reference
 from qpbench.report.mpc import section_mpc
 from qpbench.report.plots import FigureWriter, paper_figures, solver_figures
+from qpbench.report.rule import section_settings_rule
 from qpbench.report.sections import section_families, section_loop, section_schemes
 from qpbench.report.stats import SHIFT
 from qpbench.report.sweep import section_sweeps
@@ -56,7 +57,7 @@ def write_report(
     """Read ``dirs``, write ``out/report.md`` and ``out/figures/*.png``; return the report."""
     inputs = load_inputs(dirs)
     out.mkdir(parents=True, exist_ok=True)
-    body: list[str] = []
+    body: list[str] = [section_settings_rule()]
     if inputs.results is not None and len(inputs.results):
         body.append(section_families(inputs.results))
         body.append(section_levels(inputs.results, shift))
