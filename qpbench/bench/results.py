@@ -60,7 +60,7 @@ import pyarrow.parquet as pq
 
 from qpbench.errors import QPBenchError
 from qpbench.fileio import FolderLock, temporary_name, with_filename
-from qpbench.solvers.settings import LEVELS
+from qpbench.solvers.settings import is_level_name
 
 logger = logging.getLogger(__name__)
 
@@ -304,7 +304,7 @@ def check_schema(df: pd.DataFrame) -> None:
     missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
     if missing:
         raise ValueError(f"results table lacks columns {missing}")
-    bad = set(df["settings"]) - set(LEVELS)
+    bad = {str(v) for v in set(df["settings"]) if not is_level_name(str(v))}
     if bad:
         raise ValueError(f"unknown settings levels {sorted(bad)}")
     bad = set(df["start"]) - set(STARTS)

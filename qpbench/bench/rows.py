@@ -19,7 +19,7 @@ from qpbench.bench import reference_cache, validity
 from qpbench.bench.worker import SolveOutcome
 from qpbench.instances import discovery
 from qpbench.solvers import kkt
-from qpbench.solvers.settings import LEVELS
+from qpbench.solvers.settings import get_level
 
 
 @dataclass
@@ -72,7 +72,7 @@ def make_row(
     """
     outcome = validity.check_outcome(outcome, problem)
     metrics = kkt.kkt_metrics(problem, outcome.x, outcome.y, outcome.z, ref.x_ref, outcome.z_box)
-    tol = LEVELS[level].success_tol
+    tol = get_level(level).success_tol
     success = outcome.status == "solved" and outcome.found and metrics.within(tol)
     return {
         "instance": inst.ref.name,

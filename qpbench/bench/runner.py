@@ -88,8 +88,12 @@ from qpbench.solvers.settings import (
     DEFAULT_SOLVERS,
     LEVELS,
     SOLVERS,
+    TUNED,
+    SettingsLevel,
     SolverInfo,
     custom_solver_info,
+    get_level,
+    register_level,
 )
 from qpbench.versions import record_run
 
@@ -206,6 +210,9 @@ class SolveConfig:
         Worker processes of a ``local`` cluster (None: one per core).
     tau
         Deadline τ of the steps whose files carry none [s]; None: no deadline.
+    extra_levels
+        Levels beyond the anchors (``tuned``, ``qpbench tune``'s candidates),
+        registered in every process that builds rows (:func:`register_level`).
     time_limit_taus
         Also limit each call to this many deadlines τ of its chain (None: only
         ``time_limit``); the row's ``time_limit`` is the limit that applied.
@@ -228,6 +235,7 @@ class SolveConfig:
     workers: int | None = None
     tau: float | None = None
     time_limit_taus: float | None = None
+    extra_levels: tuple[SettingsLevel, ...] = ()
 
     def effective_time_limit(self, taus: Sequence[float | None]) -> float:
         """The limit on each call of a chain whose steps have deadlines ``taus`` [s].
@@ -242,9 +250,12 @@ class SolveConfig:
 
     def validate(self) -> None:
         """Raise :class:`~qpbench.errors.QPBenchError` naming the first bad field."""
+        extra = {lv.name for lv in self.extra_levels}
         for level in self.settings:
-            if level not in LEVELS:
-                _bad_usage(f"unknown settings level {level!r} (known: {', '.join(LEVELS)})")
+            if level not in LEVELS and level not in extra:
+                hint = " (give --tuned FILE)" if level == TUNED else ""
+                known = ", ".join([*LEVELS, *sorted(extra)])
+                _bad_usage(f"unknown settings level {level!r}{hint} (known: {known})")
         for start in self.starts:
             if start not in STARTS:
                 _bad_usage(f"unknown start {start!r} (known: {', '.join(STARTS)})")
@@ -483,6 +494,7 @@ def run_solve(config: SolveConfig) -> RunSummary:
     from tqdm import tqdm
 
     config.validate()
+    register_level(*config.extra_levels)
     started = time.perf_counter()
     summary = RunSummary(out=config.out)
     levels = list(config.settings)
@@ -728,7 +740,8 @@ def run_chain_rows(
     """
     session = start in ("hot", "paced")
     time_limit = config.effective_time_limit([opened[r.name][0].tau for r in refs])
-    options = solver.info.settings(LEVELS[level], time_limit)
+    register_level(*config.extra_levels)  # a Dask worker knows only the anchors
+    options = solver.info.settings(get_level(level), time_limit)
     task = ChainTask(
         paths=[str(r.path) for r in refs],
         steps=[int(r.step) for r in refs],

@@ -18,13 +18,13 @@ import sys
 from collections.abc import Sequence
 
 from qpbench.cli import all as all_cmd
-from qpbench.cli import beyond, dump, loop, report, scenarios, solve, sweep
+from qpbench.cli import beyond, dump, loop, report, scenarios, solve, sweep, tune
 from qpbench.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, QPBenchError, one_line
 from qpbench.export import cli as export
 
 logger = logging.getLogger(__name__)
 
-SUBCOMMANDS = (all_cmd, dump, solve, loop, sweep, beyond, report, export, scenarios)
+SUBCOMMANDS = (all_cmd, dump, solve, tune, loop, sweep, beyond, report, export, scenarios)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -118,6 +118,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="instance files: condensed (10, step_N.npz) and/or sparse (9, step_N.sparse.npz)"
         " (default: condensed)",
     )
+    p.add_argument(
+        "--tuned",
+        type=Path,
+        metavar="FILE",
+        help="settings file of the tuned level (written by qpbench tune); with "
+        "--settings ... tuned and no FILE: problems/tuned.json",
+    )
     add_cluster_arguments(p)
     p.set_defaults(func=run)
 
@@ -125,11 +132,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Parse into a :class:`~qpbench.bench.runner.SolveConfig`, run, print the summary."""
     from qpbench.bench.runner import SolveConfig, run_solve, split_list
+    from qpbench.solvers.settings import TUNED
+    from qpbench.solvers.settings_file import DEFAULT_TUNED_FILE, read_settings_file
 
+    settings = tuple(split_list(args.settings))
+    extra = ()
+    if args.tuned is not None or TUNED in settings:
+        extra = (read_settings_file(args.tuned or DEFAULT_TUNED_FILE),)
     config = SolveConfig(
         dirs=tuple(args.dirs),
         solvers=tuple(split_list(args.solvers)),
-        settings=tuple(split_list(args.settings)),
+        settings=settings,
         starts=tuple(split_list(args.start)),
         repeats=args.repeats,
         out=args.out,
@@ -141,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
         warm_mode=args.warm_mode,
         tau=args.tau,
         time_limit_taus=args.time_limit_taus,
+        extra_levels=extra,
     )
     config.validate()  # before a cluster is started
     with cluster_session(args, "solve") as address:

@@ -64,6 +64,8 @@ _INFO = ("iter", "run_time", "status")
 #: ``H + ρI + Cᵀ diag(1/μ) C`` and is meant for many more variables than
 #: active constraints, which is not the shape of an RHC QP.
 DENSE_BACKEND = "PrimalDualLDLT"
+#: Options as ``proxqp.dense.solve`` (a cold qpsolvers call) names them -> settings fields.
+_SOLVE_NAMES = {"rho": "default_rho", "mu_eq": "default_mu_eq", "mu_in": "default_mu_in"}
 
 
 class ProxQPSession(BaseSession):
@@ -124,6 +126,9 @@ class ProxQPSession(BaseSession):
         s = self.shape
         settings = {"verbose": False, **self.settings}
         backend = settings.pop("dense_backend", DENSE_BACKEND)
+        for name, attribute in _SOLVE_NAMES.items():  # the names proxqp's solve() takes
+            if name in settings:
+                settings[attribute] = settings.pop(name)
         self._sparse = spa.issparse(problem.P)
         if self._sparse:
             n_rows = s.n_ineq + (s.n if s.box else 0)

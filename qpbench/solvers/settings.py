@@ -60,7 +60,7 @@ the others are stopped by killing the worker process.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -87,6 +87,10 @@ class SettingsLevel:
     name: str
     eps_abs: float | None
     success_tol: float
+    #: Per solver, options given on top of the tolerance (the ``tuned`` level's).
+    solver_options: Mapping[str, Mapping[str, Any]] = field(
+        default_factory=dict, hash=False, compare=False
+    )
 
 
 LEVELS: dict[str, SettingsLevel] = {
@@ -95,6 +99,37 @@ LEVELS: dict[str, SettingsLevel] = {
     "mid": SettingsLevel("mid", 1e-6, 1e-6),
     "high": SettingsLevel("high", 1e-9, 1e-9),
 }
+
+#: Name of the level read from a settings file written by ``qpbench tune``.
+TUNED = "tuned"
+#: Prefix of the candidate levels ``qpbench tune`` runs (``tune:<solver>:<params>``).
+TUNE_PREFIX = "tune:"
+#: Levels beyond the anchors, registered at run time (:func:`register_level`).
+EXTRA_LEVELS: dict[str, SettingsLevel] = {}
+
+
+def register_level(*levels: SettingsLevel) -> None:
+    """Make ``levels`` known to :func:`get_level` in this process (idempotent)."""
+    for level in levels:
+        EXTRA_LEVELS[level.name] = level
+
+
+def get_level(name: str) -> SettingsLevel:
+    """The level called ``name``: an anchor of :data:`LEVELS` or a registered one.
+
+    Raises
+    ------
+    KeyError
+        If no such level is known in this process.
+    """
+    if name in LEVELS:
+        return LEVELS[name]
+    return EXTRA_LEVELS[name]
+
+
+def is_level_name(name: str) -> bool:
+    """Whether a results row may carry ``name`` as its level (anchors, tuned, candidates)."""
+    return name in LEVELS or name in EXTRA_LEVELS or name == TUNED or name.startswith(TUNE_PREFIX)
 
 
 def _eps_abs_rel(eps: float) -> dict[str, Any]:
@@ -273,6 +308,7 @@ class SolverInfo:
             options[self.time_limit_option] = time_limit
         if level.eps_abs is not None:
             options.update(self.options(level.eps_abs))
+        options.update(level.solver_options.get(self.name, {}))
         return options
 
 
