@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from qpbench import report
 from qpbench.bench import runner
@@ -91,6 +92,9 @@ class Plan:
     #: The hot and paced rows also limit each call to this many deadlines τ (a step
     #: 20 τ late has failed the loop; the experiment's τ = 1 ms gives 20 ms).
     hot_time_limit_taus: float | None = None
+    #: Held-out steps of the ``tuned`` hot rows (the committed settings file of
+    #: ``qpbench tune``, chosen on other steps), beside the ``high`` hot rows there.
+    tuned_windows: tuple[tuple[str, int, int], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -153,6 +157,7 @@ FULL = Plan(
     beyond=BEYOND_CHEAP,
     paced_windows=(("experiment", 5000, 5099),),
     hot_time_limit_taus=20.0,
+    tuned_windows=(("experiment", 5000, 5199), ("fig8", 195, 394)),
 )
 
 QUICK = Plan(
@@ -269,6 +274,32 @@ def _compile_in_background() -> subprocess.Popen:
     )
 
 
+def _run_tuned(plan: Plan, folders: list[Path], common: dict[str, Any]) -> runner.RunSummary | None:
+    """Hot rows of the committed ``tuned`` level on the held-out windows (None: no file)."""
+    from qpbench.solvers.settings_file import DEFAULT_TUNED_FILE, read_settings_file
+
+    if not DEFAULT_TUNED_FILE.is_file():
+        logger.info("no %s: no tuned rows", DEFAULT_TUNED_FILE)
+        return None
+    level = read_settings_file(DEFAULT_TUNED_FILE)
+    names = {name for name, _, _ in plan.tuned_windows}
+    solvers = tuple(s for s in common["solvers"] if level.solver_options.get(s))
+    dirs = tuple(f for f in folders if f.name in names)
+    if not dirs or not solvers:
+        return None
+    return runner.run_solve(
+        runner.SolveConfig(
+            **{**common, "dirs": dirs, "formulations": ("condensed",), "solvers": solvers},
+            starts=("hot",),
+            repeats=1,
+            settings=(level.name,),
+            windows=plan.tuned_windows,
+            time_limit_taus=plan.hot_time_limit_taus,
+            extra_levels=(level,),
+        )
+    )
+
+
 def run_all(config: AllConfig) -> int:
     """Run every stage; return the exit status (0, or the first stage's failure)."""
     if config.out.exists() and not config.out.is_dir():
@@ -351,6 +382,11 @@ def run_all(config: AllConfig) -> int:
             )
             say("  paced: " + paced.line())
             solved = paced if paced.exit_status else solved
+        if plan.tuned_windows and solved.exit_status != EXIT_INTERRUPTED:
+            tuned = _run_tuned(plan, folders, common)
+            if tuned is not None:
+                say("  tuned (held-out steps): " + tuned.line())
+                solved = tuned if tuned.exit_status else solved
     code = solved.exit_status
     if code == EXIT_INTERRUPTED:
         return code

@@ -57,6 +57,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "clarabel": {"max_step_fraction": 0.99},
     "rnn": {"eta": 0.95, "sigma": 1e-8},
 }
+#: Limit on each call of a candidate [s] (``qpbench all``'s): a grid corner far from
+#: the defaults (OSQP with a large fixed ρ: 47 ms per experiment step) is not run out.
+TUNE_TIME_LIMIT = 0.05
 #: The tolerance every candidate runs at and is judged at: that of ``high``.
 BASE = LEVELS["high"]
 

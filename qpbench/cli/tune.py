@@ -7,7 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
-from qpbench.cli.common import positive_int
+from qpbench.cli.common import add_time_limit_option, positive_int
 
 
 def _window(text: str) -> tuple[str, int, int]:
@@ -24,7 +24,7 @@ def _window(text: str) -> tuple[str, int, int]:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the subcommand."""
-    from qpbench.bench.tune import SEARCH
+    from qpbench.bench.tune import SEARCH, TUNE_TIME_LIMIT
 
     p = sub.add_parser(
         "tune",
@@ -48,6 +48,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=positive_int, default=1, metavar="R")
     p.add_argument("--out", type=Path, default=Path("tune"), help="results directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_time_limit_option(p, TUNE_TIME_LIMIT, "solver call (a candidate that slow has lost)")
     add_cluster_arguments(p)
     p.set_defaults(func=run)
 
@@ -60,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
     solve = SolveConfig(
         dirs=tuple(args.dirs),
         repeats=args.repeats,
+        time_limit=args.time_limit,
         out=args.out,
         windows=tuple(args.window),
         progress=not args.no_progress,

@@ -20,6 +20,7 @@ from qpbench.report.rule import section_settings_rule
 from qpbench.report.sections import section_families, section_loop, section_schemes
 from qpbench.report.stats import SHIFT
 from qpbench.report.sweep import section_sweeps
+from qpbench.report.tuned import section_tuned
 
 logger = logging.getLogger(__name__)
 
@@ -63,6 +64,8 @@ def write_report(
         body.append(section_levels(inputs.results, shift))
         body.append(section_formulations(inputs.results))
         body.append(section_mpc(inputs.results))
+        if tuned := section_tuned(inputs.results):
+            body.append(tuned)
         body.append(section_no_reference(inputs.results))
     else:
         body.append("## Instances\n\nNo instance results (`results.parquet`): skipped.\n")

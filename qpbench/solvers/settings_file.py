@@ -31,8 +31,8 @@ from qpbench.solvers.settings import SOLVERS, TUNED, SettingsLevel
 logger = logging.getLogger(__name__)
 
 FORMAT = "qpbench-settings/1"
-#: The committed file of the ``tuned`` level (relative to the repository root).
-DEFAULT_TUNED_FILE = Path("problems") / "tuned.json"
+#: The committed file of the ``tuned`` level, in the repository's ``problems/``.
+DEFAULT_TUNED_FILE = Path(__file__).resolve().parents[2] / "problems" / "tuned.json"
 
 
 class SettingsFileError(QPBenchError):
