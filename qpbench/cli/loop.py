@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
 from qpbench.cli.common import add_closed_loop_options, add_results_options
@@ -24,6 +25,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=list(CONFIGS),
         help=f"loop configs (default: all of {', '.join(CONFIGS)})",
     )
+    p.add_argument(
+        "--tuned",
+        type=Path,
+        metavar="FILE",
+        help="also run <solver>-tuned configs with the options of this settings file "
+        "(written by qpbench tune, e.g. problems/tuned.json)",
+    )
     add_results_options(p)
     add_closed_loop_options(p)
     add_cluster_arguments(p)
@@ -37,6 +45,15 @@ def run(args: argparse.Namespace) -> int:
 
     for name in args.scenarios:  # bad input before a cluster is started
         load_scenario(name)
+    configs = list(args.configs)
+    if args.tuned is not None:
+        from qpbench.loop.compare import register_configs, tuned_configs
+        from qpbench.solvers.settings_file import read_settings_file
+
+        extra = tuned_configs(read_settings_file(args.tuned))
+        register_configs(extra)
+        configs += [c.name for c in extra if c.name not in configs]
+    args.configs = configs
     known = [CONFIGS[c] for c in args.configs if c in CONFIGS]  # unknown: run_loops says so
     for name, reason in installed_configs(known)[1]:
         print(f"qpbench loop: skipping config {name}: {reason}", file=sys.stderr)

@@ -30,7 +30,7 @@ from qpbench.loop.metrics import LoopMetrics
 from qpbench.loop.solver import LoopSolver
 from qpbench.model.scenario import Scenario, load_scenario
 from qpbench.procs import start_solver_child
-from qpbench.solvers.settings import SOLVERS, runs_on
+from qpbench.solvers.settings import SOLVERS, SettingsLevel, runs_on
 from qpbench.versions import record_run
 
 logger = logging.getLogger(__name__)
@@ -202,6 +202,39 @@ def missing_solver(config: LoopConfig) -> str | None:
     from qpbench.solvers.registry import is_installed
 
     return None if is_installed(config.solver) else f"solver {config.solver} not installed"
+
+
+#: Suffix of a config at the ``tuned`` level of a settings file.
+TUNED_SUFFIX = "-tuned"
+
+
+def tuned_configs(level: SettingsLevel) -> list[LoopConfig]:
+    """``<solver>-tuned`` for each QP solver of ``level`` (a ``qpbench tune`` file), on (10).
+
+    Each runs at the file's tolerance with its tuned options on top (the
+    ``<solver>`` configs run at the solver's plain defaults).
+    """
+    out = []
+    for name in LOOP_QP_SOLVERS:
+        if not level.solver_options.get(name):
+            continue
+        options = SOLVERS[name].settings(level)
+        out.append(
+            LoopConfig(
+                name + TUNED_SUFFIX,
+                name,
+                lambda scenario, options=options: dict(options),
+                f"{name} at ε = {level.eps_abs:g} with the tuned options "
+                f"{dict(level.solver_options[name])}",
+            )
+        )
+    return out
+
+
+def register_configs(configs: Sequence[LoopConfig]) -> None:
+    """Add ``configs`` to :data:`CONFIGS` in this process (e.g. :func:`tuned_configs`)."""
+    for config in configs:
+        CONFIGS[config.name] = config
 
 
 def installed_configs(
