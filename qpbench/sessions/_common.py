@@ -18,6 +18,7 @@ import scipy.sparse as spa
 from qpsolvers import Problem, Solution
 
 from qpbench.sessions.base import SessionError, SessionTiming, WarmStart
+from qpbench.sessions.warm_start import all_finite
 
 logger = logging.getLogger(__name__)
 
@@ -145,6 +146,20 @@ class Pattern:
     def csc(self, values: np.ndarray) -> spa.csc_matrix:
         """The CSC matrix with ``values`` at the pattern (explicit zeros kept)."""
         return spa.csc_matrix((values, self.rows.copy(), self.indptr.copy()), shape=self.shape)
+
+
+def same_bits(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    """Whether two vectors are bit for bit the same (the same object, or a copy).
+
+    A byte comparison: about 1 µs on the 588 multipliers of an experiment step,
+    against 6 for ``np.array_equal``; it is what "the warm start is the last
+    result" means.
+    """
+    if a is b:
+        return True
+    if a is None or b is None:
+        return False
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
 
 
 def unchanged(new: Any, old: Any) -> bool:
@@ -289,7 +304,7 @@ def warm_parts(
         v = np.asarray(v, dtype=float)
         if v.ndim != 1:
             v = v.reshape(-1)  # a 1-D array stays the same object (sessions test identity)
-        return v if v.size == size and bool(np.all(np.isfinite(v))) else None
+        return v if v.size == size and all_finite(v) else None
 
     return (
         fit(warm.x, shape.n),

@@ -39,6 +39,7 @@ from qpbench.sessions._common import (
     as_dense,
     box_bounds,
     copy_or_none,
+    same_bits,
     unchanged,
     warm_parts,
 )
@@ -137,9 +138,7 @@ class DAQPSession(BaseSession):
         if last is None:
             return False
         return all(
-            (a is None and (b is None or not b.size))
-            or a is b
-            or (a is not None and np.array_equal(a, b))
+            (a is None and (b is None or not b.size)) or (a is not None and same_bits(a, b))
             for a, b in zip((z0, zb0), last, strict=True)
         )
 

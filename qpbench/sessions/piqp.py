@@ -33,6 +33,11 @@ from qpbench.sessions.base import WarmStart
 logger = logging.getLogger(__name__)
 
 
+def _csc(matrix: object) -> spa.csc_matrix:
+    """``matrix`` as CSC (itself when it is one: no copy, no format check per step)."""
+    return matrix if spa.isspmatrix_csc(matrix) else spa.csc_matrix(matrix)  # type: ignore[return-value]
+
+
 def _fortran(matrix: object) -> np.ndarray:
     """A column-major float copy (a view if it already is one)."""
     return np.asfortranarray(as_dense(matrix))
@@ -51,10 +56,9 @@ class PIQPSession(BaseSession):
         n = self.shape.n
         lb, ub = box_bounds(problem)
         if self._sparse:
-            empty: object = spa.csc_matrix((0, n))
-            P = spa.csc_matrix(problem.P)
-            A = empty if problem.A is None else spa.csc_matrix(problem.A)
-            G = empty if problem.G is None or not with_G else spa.csc_matrix(problem.G)
+            P = _csc(problem.P)
+            A = self._empty if problem.A is None else _csc(problem.A)
+            G = self._empty if problem.G is None or not with_G else _csc(problem.G)
         else:
             # the binding's Eigen matrices are column-major: a C-ordered array is
             # copied on every call (measured: 4.8 against 5.0-5.4 ms per step)
@@ -78,6 +82,7 @@ class PIQPSession(BaseSession):
 
         self._piqp = piqp
         self._sparse = spa.issparse(problem.P)
+        self._empty = spa.csc_matrix((0, self.shape.n))
         self._solver = piqp.SparseSolver() if self._sparse else piqp.DenseSolver()
         defaults: dict[str, object] = {"verbose": False}
         if hasattr(self._solver.settings, "preconditioner_reuse_on_update"):

@@ -43,6 +43,7 @@ from qpbench.sessions._common import (
     as_dense,
     box_bounds,
     copy_or_none,
+    same_bits,
     unchanged,
     warm_parts,
 )
@@ -174,11 +175,19 @@ class ProxQPSession(BaseSession):
                 u=u_rows,
             )
             return
-        data = self._dense_data(problem)
-        data["l"] = None  # the rows of G have l = -∞ at every step: not sent again
-        if constant:
-            data["C"] = None  # an RHC chain's constant G: not copied again
-        self._qp.update(**data)
+        # the rows of G have l = -∞ at every step: not sent again; an RHC chain's
+        # constant G is not copied again
+        kwargs = {
+            "H": as_dense(problem.P),
+            "g": np.asarray(problem.q, dtype=float),
+            "A": as_dense(problem.A),
+            "b": None if problem.b is None else np.asarray(problem.b, dtype=float),
+            "C": None if constant else as_dense(problem.G),
+            "u": None if problem.h is None else np.asarray(problem.h, dtype=float),
+        }
+        if self.shape.box:
+            kwargs["l_box"], kwargs["u_box"] = box_bounds(problem)
+        self._qp.update(**kwargs)
 
     def _is_last_result(self, x0: np.ndarray, y0: object, z0: object, zb0: object) -> bool:
         """Whether the warm start is exactly the workspace's last result."""
@@ -186,8 +195,7 @@ class ProxQPSession(BaseSession):
         if not self._solved_once or last is None:
             return False
         return all(
-            a is None or a is b or (b is not None and np.array_equal(a, b))
-            for a, b in zip((x0, y0, z0, zb0), last, strict=True)
+            a is None or same_bits(a, b) for a, b in zip((x0, y0, z0, zb0), last, strict=True)
         )
 
     def _solve(self, problem: Problem, warm: WarmStart | None) -> Solution:
