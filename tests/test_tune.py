@@ -67,6 +67,9 @@ def test_choice_is_the_fastest_of_the_most_reliable() -> None:
     assert tune.choose(table, "clarabel") == {"max_step_fraction": 0.995}
     table.loc[2, "successes"] = 9
     assert tune.choose(table, "clarabel") == {}  # the defaults win: no options written
+    table.loc[2, "successes"] = 10
+    table.loc[2, "median_runtime"] = 0.00295
+    assert tune.choose(table, "clarabel") == {}  # within the noise margin of the defaults
 
 
 def test_tune_runs_resumes_and_feeds_solve(

@@ -12,7 +12,8 @@ already in ``OUT/results.parquet`` are skipped.
 
 The choice, per solver: among the candidates that succeed (found, all three
 residuals ≤ 1e-9) on as many training steps as the best candidate does, the
-one with the smallest median hot runtime over the training steps. The chosen
+one with the smallest median hot runtime over the training steps; the
+defaults stay if they are among them and within :data:`MARGIN` of it. The chosen
 options are written to ``OUT/tuned.json`` (:mod:`qpbench.solvers.settings_file`),
 which ``qpbench solve --tuned FILE --settings tuned`` and ``qpbench loop
 --tuned FILE`` read. DAQP is not tuned: its options are tolerances and limits,
@@ -60,6 +61,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 #: Limit on each call of a candidate [s] (``qpbench all``'s): a grid corner far from
 #: the defaults (OSQP with a large fixed ρ: 47 ms per experiment step) is not run out.
 TUNE_TIME_LIMIT = 0.05
+#: A candidate replaces equally reliable defaults only if its median is this much
+#: smaller (medians of one pass differ by a few % between identical runs here).
+MARGIN = 0.05
 #: The tolerance every candidate runs at and is judged at: that of ``high``.
 BASE = LEVELS["high"]
 
@@ -152,6 +156,9 @@ def choose(table: pd.DataFrame, solver: str) -> dict[str, Any]:
     best = rows[rows["successes"] == rows["successes"].max()]
     pick = best.sort_values(["median_runtime", "settings"]).iloc[0]
     params = _params_of(solver, str(pick["settings"]))
+    default = best[[_params_of(solver, str(n)) == DEFAULTS.get(solver) for n in best["settings"]]]
+    if len(default) and pick["median_runtime"] >= (1 - MARGIN) * default["median_runtime"].iloc[0]:
+        return {}  # the defaults are as reliable and within the noise of the fastest
     return {} if params == DEFAULTS.get(solver) else params
 
 
