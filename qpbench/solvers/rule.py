@@ -80,7 +80,7 @@ EXTRA_OPTIONS: tuple[ExtraOption, ...] = (
         "proxqp",
         "dense_backend = PrimalDualLDLT",
         "hot sessions",
-        "measured on the RHC QPs: 4 iterations and ×1.6-1.9 faster than PrimalLDLT, "
+        "measured on the RHC QPs: 4 iterations against 6, ×1.6-1.8 faster than PrimalLDLT, "
         "which Automatic picks for them (sessions/proxqp.py)",
     ),
     ExtraOption(

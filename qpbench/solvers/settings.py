@@ -17,6 +17,13 @@ mid        1e-6           absolute tol ε, relative 0   1e-6
 high       1e-9           absolute tol ε, relative 0   1e-9
 ========== ============== ============================ ==================
 
+Beyond these anchors, ``tuned`` is a level read from a settings file
+(:mod:`qpbench.solvers.settings_file`, written by ``qpbench tune``): the
+``high`` tolerance plus per-solver options (:attr:`SettingsLevel.solver_options`);
+it and ``qpbench tune``'s candidates are registered per process
+(:func:`register_level`). What is set beyond the rule is listed in
+:mod:`qpbench.solvers.rule`.
+
 Per-solver mapping of ε (names checked against qpsolvers 4.13 and each
 solver's documentation; same choices as qpbenchmark's ``SolverSettings``):
 
