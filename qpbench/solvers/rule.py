@@ -5,10 +5,10 @@ The rule: at ``default`` a solver runs with its own defaults; at ``low``,
 absolute tolerance, relative 0; :mod:`qpbench.solvers.settings`). ``tuned``
 is the exception: the options of a settings file chosen by ``qpbench tune``
 (:mod:`qpbench.bench.tune`). Nothing else is tuned. The options below are
-set on top of that, each for a reason that does not change what the solver
-computes: its own timer or time limit, or what its documentation asks for to
-update a workspace in place over a sequence of QPs (hot sessions,
-:mod:`qpbench.sessions`).
+set on top of that, none of them a tuning choice: the solver's own timer or
+time limit, two fixes without which a solver cannot reach 1e-9 on these QPs
+(HiGHS, HPIPM), and what its documentation asks for to update a workspace in
+place over a sequence of QPs (hot sessions, :mod:`qpbench.sessions`).
 
 This table is the one statement of those options; the report prints it.
 """
@@ -106,7 +106,9 @@ def settings_rule_markdown() -> str:
         "`low`/`mid`/`high`, the level's tolerance ε as its absolute tolerance "
         "(relative 0). Nothing else is tuned; `tuned` rows, where present, use the "
         "options chosen by `qpbench tune` on training steps. Options set beyond that, "
-        "none of which changes what the solver computes:",
+        "none a tuning choice: timers and time limits, two fixes without which a solver "
+        "cannot reach 1e-9 here, and what each solver's documentation asks for to "
+        "update a workspace in place over a sequence of QPs (hot sessions):",
         "",
         "| solver | option | where | why |",
         "|---|---|---|---|",
