@@ -102,6 +102,7 @@ def osqp_loop(problems: list[Problem], options: dict[str, Any]) -> list[Step]:
         **options,
     )
     solver.solve(raise_error=False)
+    rho = solver.settings.rho
 
     def step(p: Problem) -> np.ndarray:
         lower[:me] = p.b
@@ -113,6 +114,7 @@ def osqp_loop(problems: list[Problem], options: dict[str, Any]) -> list[Step]:
             Ax=p.A.ravel()[A_flat],
             Ax_idx=A_idx,
         )
+        solver.update_settings(rho=rho)  # from the configured ρ, not the last adapted one
         return solver.solve(raise_error=False).x
 
     return _timed(step, problems)

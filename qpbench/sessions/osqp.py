@@ -98,6 +98,7 @@ class OSQPSession(BaseSession):
         self._Px = Px
         self._Ax = None if A is None else Cx[self._A_idx]
         self._G = G
+        self._rho = float(self._solver.settings.rho)  # the configured ρ, before adaptation
 
     def _C_values(self, problem: Problem) -> np.ndarray:
         parts = []
@@ -152,6 +153,11 @@ class OSQPSession(BaseSession):
                 kwargs["Ax_idx"] = self._A_idx[changed]
                 self._Ax = Ax
         self._solver.update(**kwargs)
+        # each step starts from the configured ρ, as a cold call does: OSQP otherwise
+        # keeps the last step's adapted ρ, which on the sparse form (9) of the
+        # experiment takes 825 iterations per step instead of 275 (cold: 325); on
+        # the condensed QP (10) both take 250
+        self._solver.update_settings(rho=self._rho)
 
     def _solve(self, problem: Problem, warm: WarmStart | None) -> Solution:
         x0, y0, z0, zb0 = warm_parts(warm, self.shape)
