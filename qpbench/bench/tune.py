@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import itertools
 import logging
-from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -215,8 +214,3 @@ def run_tune(config: TuneConfig) -> TuneResult:
     path = Path(out) / "tuned.json"
     write_settings_file(path, level, search)
     return TuneResult(level, table, summaries, path)
-
-
-def tuned_solvers(level: SettingsLevel, solvers: Sequence[str]) -> list[str]:
-    """Those of ``solvers`` whose tuned options differ from their defaults."""
-    return [s for s in solvers if level.solver_options.get(s)]

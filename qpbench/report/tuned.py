@@ -1,7 +1,7 @@
 """``## Tuned level on held-out steps``: ``high`` against ``tuned``, hot, same steps.
 
 The ``tuned`` options were chosen by ``qpbench tune`` on training steps
-(experiment 0-499 and fig1 0-499 for the committed file); the rows here are on
+(experiment 0-199 and fig1 100-299 for the committed file); the rows here are on
 other steps (held out), and each solver's ``high`` rows are taken on exactly
 the instances where it has ``tuned`` rows.
 """
