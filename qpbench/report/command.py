@@ -17,9 +17,11 @@ from qpbench.report.inputs import load_inputs
 from qpbench.report.levels import section_levels, section_no_reference
 from qpbench.report.mpc import section_mpc
 from qpbench.report.plots import FigureWriter, paper_figures, solver_figures
+from qpbench.report.rule import section_settings_rule
 from qpbench.report.sections import section_families, section_loop, section_schemes
 from qpbench.report.stats import SHIFT
 from qpbench.report.sweep import section_sweeps
+from qpbench.report.tuned import section_tuned
 
 logger = logging.getLogger(__name__)
 
@@ -57,12 +59,14 @@ def write_report(
     """Read ``dirs``, write ``out/report.md`` and ``out/figures/*.png``; return the report."""
     inputs = load_inputs(dirs)
     out.mkdir(parents=True, exist_ok=True)
-    body: list[str] = []
+    body: list[str] = [section_settings_rule()]
     if inputs.results is not None and len(inputs.results):
         body.append(section_families(inputs.results))
         body.append(section_levels(inputs.results, shift))
         body.append(section_formulations(inputs.results))
         body.append(section_mpc(inputs.results))
+        if tuned := section_tuned(inputs.results):
+            body.append(tuned)
         body.append(section_no_reference(inputs.results))
     else:
         body.append("## Instances\n\nNo instance results (`results.parquet`): skipped.\n")
