@@ -37,7 +37,11 @@ Columns (:data:`SCHEMA`): the required columns, then
   opened, else null), ``session_reopens`` (reopenings of the chain so far,
   after a crash, a hang, an error or a resume), ``session_native`` (the
   session keeps the solver's native workspace, rather than calling it afresh),
-  ``warm_mode`` (``shifted`` or ``unshifted``).
+  ``warm_mode`` (``shifted`` or ``unshifted``);
+- ``sha256``: of the instance file the row was computed on. A rerun drops the
+  rows whose instance file now has another content (or whose row has no hash,
+  written before this column existed) and computes them again
+  (:meth:`ResultsStore.drop_stale`).
 
 Files written before these columns existed read with them null.
 """
@@ -48,7 +52,7 @@ import json
 import logging
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -116,8 +120,11 @@ SCHEMA = pa.schema(
         ("session_reopens", pa.int64()),
         ("session_native", pa.bool_()),
         ("warm_mode", pa.string()),
+        ("sha256", pa.string()),
     ]
 )
+
+_INT_COLUMNS = tuple(f.name for f in SCHEMA if f.type == pa.int64())
 
 #: Start modes of the rows.
 STARTS = ("cold", "warm", "hot")
@@ -213,13 +220,26 @@ def read_parquet(path: Path) -> pa.Table:
         If the file is truncated, not Parquet, or lacks columns.
     """
     try:
-        return _conform(pq.read_table(path))
+        table = pq.read_table(path)
+        missing = [c for c in REQUIRED_COLUMNS if c not in table.column_names]
+        if missing:
+            shown = ", ".join(missing[:5]) + (", ..." if len(missing) > 5 else "")
+            raise ResultsFileError(path, f"not a qpbench results table: no column {shown}")
+        table = _conform(table)
     except OSError as exc:
         if exc.errno is not None:  # a real I/O error, not pyarrow's ArrowInvalid
             raise
         raise ResultsFileError(path, f"{type(exc).__name__}: {exc}") from exc
     except (pa.ArrowException, ValueError, KeyError, TypeError) as exc:
         raise ResultsFileError(path, f"{type(exc).__name__}: {exc}") from exc
+    for name in KEY:
+        if table.column(name).null_count:
+            raise ResultsFileError(path, f"not a qpbench results table: null {name!r}")
+    statuses = set(table.column("status").to_pylist())
+    bad = sorted(str(v) for v in statuses - set(STATUSES))
+    if bad:
+        raise ResultsFileError(path, f"unknown status {_short(bad[0])}")
+    return table
 
 
 def read_journal(path: Path) -> list[dict[str, Any]]:
@@ -237,11 +257,20 @@ def read_journal(path: Path) -> list[dict[str, Any]]:
             except ValueError:
                 logger.warning("%s:%d: corrupt line ignored", path, lineno)
                 continue
-            if isinstance(row, dict) and all(isinstance(row.get(k), str) for k in KEY):
-                rows.append(row)
-            else:
+            if not (isinstance(row, dict) and all(isinstance(row.get(k), str) for k in KEY)):
                 logger.warning("%s:%d: not a result row, ignored", path, lineno)
+            elif row.get("status") not in STATUSES:
+                logger.warning(
+                    "%s:%d: unknown status %s, row ignored", path, lineno, _short(row.get("status"))
+                )
+            else:
+                rows.append(row)
     return rows
+
+
+def _short(value: Any, limit: int = 40) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _dedupe(table: pa.Table) -> pa.Table:
@@ -362,10 +391,14 @@ class ResultsStore:
             raise
         table = read_parquet(self.parquet_path) if self.parquet_path.exists() else None
         self._keys: set[tuple[str, str, str, str]] = set()
+        #: sha256 of the instance of each stored row (None: not recorded).
+        self._sha: dict[tuple[str, str, str, str], str | None] = {}
         self.n_existing = 0
         if table is not None:
             cols = [table.column(k).to_pylist() for k in KEY]
-            self._keys = set(zip(*cols, strict=True))
+            keys = list(zip(*cols, strict=True))
+            self._sha = dict(zip(keys, table.column("sha256").to_pylist(), strict=True))
+            self._keys = set(keys)
             self.n_existing = table.num_rows
         self._journal = open(self.journal_path, "a", encoding="utf-8")  # noqa: SIM115
         self._pending = 0
@@ -380,6 +413,33 @@ class ResultsStore:
         """Whether a row with this key is already stored."""
         return key in self._keys
 
+    def drop_stale(self, current: Mapping[str, str]) -> int:
+        """Drop the rows computed on another content of an instance; return how many.
+
+        ``current`` maps instance names (the ``instance`` column) to the sha256 of
+        their files now. A stored row of such an instance whose ``sha256`` differs,
+        or is null (written before the column existed), is removed from
+        ``results.parquet`` (rewritten atomically), so the run computes it again.
+        Rows of instances not in ``current`` are kept.
+        """
+        stale = {
+            key
+            for key, sha in self._sha.items()
+            if key[0] in current and sha != current[key[0]]
+        }
+        if not stale:
+            return 0
+        self.consolidate()
+        table = read_parquet(self.parquet_path)
+        cols = [table.column(k).to_pylist() for k in KEY]
+        keep = [key not in stale for key in zip(*cols, strict=True)]
+        self._write_parquet(table.filter(pa.array(keep, type=pa.bool_())))
+        self._keys -= stale
+        for key in stale:
+            self._sha.pop(key, None)
+        logger.info("%s: %d stale rows dropped", self.parquet_path, len(stale))
+        return len(stale)
+
     def existing(self, columns: Iterable[str]) -> pd.DataFrame:
         """The stored rows (Parquet file and journal), restricted to ``columns``."""
         return _read_table(self.out_dir).select(list(columns)).to_pandas()
@@ -389,12 +449,18 @@ class ResultsStore:
         unknown = set(row) - set(SCHEMA.names)
         if unknown:
             raise ValueError(f"unknown result columns {sorted(unknown)}")
+        for name in _INT_COLUMNS:
+            value = row.get(name)
+            if value is not None and not -(2**63) <= value < 2**63:
+                raise ValueError(f"result column {name!r} out of int64 range: {value}")
         try:
             self._journal.write(journal_line(row))
             self._journal.flush()
         except OSError as exc:  # a full disk: name the file
             raise with_filename(exc, self.journal_path) from None
-        self._keys.add(tuple(str(row[k]) for k in KEY))  # type: ignore[arg-type]
+        key = tuple(str(row[k]) for k in KEY)
+        self._keys.add(key)  # type: ignore[arg-type]
+        self._sha[key] = row.get("sha256")  # type: ignore[index]
         self._pending += 1
 
     def consolidate(self) -> int:
@@ -403,15 +469,7 @@ class ResultsStore:
         if journal is not None:
             journal.flush()
         table = _read_table(self.out_dir)
-        tmp = temporary_name(self.parquet_path)
-        try:
-            pq.write_table(table, tmp)
-            with open(tmp, "rb") as f:
-                os.fsync(f.fileno())
-            os.replace(tmp, self.parquet_path)
-        except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            raise with_filename(exc, self.parquet_path) from None
+        self._write_parquet(table)
         # The rows are now in the Parquet file: empty the journal. A kill
         # before this point only leaves duplicates, which readers drop.
         if journal is not None:
@@ -421,6 +479,18 @@ class ResultsStore:
             open(self.journal_path, "w").close()
         self._pending = 0
         return table.num_rows
+
+    def _write_parquet(self, table: pa.Table) -> None:
+        """``table`` as ``results.parquet``: a temporary file, synced, then renamed."""
+        tmp = temporary_name(self.parquet_path)
+        try:
+            pq.write_table(table, tmp)
+            with open(tmp, "rb") as f:
+                os.fsync(f.fileno())
+            os.replace(tmp, self.parquet_path)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise with_filename(exc, self.parquet_path) from None
 
     def close(self) -> None:
         """Consolidate, close the journal and release the folder's lock."""

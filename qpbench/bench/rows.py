@@ -108,5 +108,6 @@ def make_row(
         "finished_at": datetime.now(UTC).isoformat(timespec="seconds"),
         "tau": inst.tau,
         "deadline_miss": deadline_miss(outcome.runtime, inst.tau),
+        "sha256": inst.sha256,
         **(extra or {}),
     }

@@ -122,6 +122,7 @@ class RunSummary:
     invalid: list[tuple[str, str]] = field(default_factory=list)
     skipped_solvers: list[tuple[str, str]] = field(default_factory=list)
     reference_failures: int = 0
+    stale_rows: int = 0
     interrupted: bool = False
 
     @property
@@ -143,6 +144,8 @@ class RunSummary:
             f"{self.present_rows} already present",
             f"{len(self.invalid)} invalid instance files skipped",
         ]
+        if self.stale_rows:
+            parts.insert(2, f"{self.stale_rows} stale rows dropped (instance file changed)")
         if self.reference_failures:
             parts.append(f"{self.reference_failures} instances without accepted reference")
         status = "interrupted" if self.interrupted else "done"
@@ -373,7 +376,7 @@ def _open(
         If the file is invalid.
     """
     problem, meta, _ = load_instance(r.path) if cache is None else cache.get(r.path)
-    tau = float(meta["tau"]) if "tau" in meta else tau_default
+    tau = _tau(r.path, meta["tau"]) if "tau" in meta else tau_default
     if r.path.parent not in manifests:
         manifests[r.path.parent] = discovery.manifest_hashes(r.path.parent)
     expected = manifests[r.path.parent].get(r.path.name)
@@ -382,6 +385,42 @@ def _open(
         raise InstanceError(r.path, "sha256 differs from manifest.json")
     n, n_eq, n_ineq = discovery.sizes(problem)
     return _Instance(r, sha, n, n_eq, n_ineq, tau), problem
+
+
+def _tau(path: Path, value: Any) -> float:
+    """The metadata ``tau`` of an instance file [s]: a finite number > 0.
+
+    Raises
+    ------
+    InstanceError
+        If it is of another type (a string, an array) or out of range.
+    """
+    arr = np.asarray(value)
+    if arr.shape != () or arr.dtype.kind not in "iuf":
+        raise InstanceError(path, f"metadata 'tau' must be a number of seconds, got {arr.dtype}{list(arr.shape)}")
+    tau = float(arr)
+    if not (math.isfinite(tau) and tau > 0):
+        raise InstanceError(path, f"metadata 'tau' must be finite and > 0 s, got {tau}")
+    return tau
+
+
+def drop_stale_rows(
+    refs: list[discovery.InstanceRef], store: ResultsStore, summary: RunSummary
+) -> None:
+    """Drop the stored rows of every instance file whose content (sha256) changed."""
+    current: dict[str, str] = {}
+    for r in refs:
+        try:
+            current[r.name] = sha256_file(r.path)
+        except OSError as exc:
+            logger.warning("cannot hash %s: %s", r.path, exc)
+    summary.stale_rows += store.drop_stale(current)
+    if summary.stale_rows:
+        logger.warning(
+            "%d stored rows were computed on instance files that changed since; "
+            "they are dropped and computed again",
+            summary.stale_rows,
+        )
 
 
 def _reference(
@@ -421,6 +460,9 @@ def _find_instances(config: SolveConfig, summary: RunSummary) -> list[discovery.
             or windows[r.scenario][0] <= r.step <= windows[r.scenario][1]
         ]
         for r in found:
+            if r.step > discovery.MAX_STEP:
+                summary.invalid.append((str(r.path), f"step number {r.step} too large"))
+                continue
             if r.name in seen:
                 summary.invalid.append((str(r.path), f"duplicate instance name {r.name}"))
                 continue
@@ -495,6 +537,7 @@ def run_solve(config: SolveConfig) -> RunSummary:
     out: Path = config.out
     store = ResultsStore(out)
     record_run(out, "qpbench solve")
+    drop_stale_rows(refs, store, summary)
     to_open, chains = plan_chains(refs, solvers, levels, starts, store, summary)
     if config.cluster is not None:
         from qpbench.bench.distributed import solve_on_cluster

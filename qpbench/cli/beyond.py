@@ -7,7 +7,12 @@ import sys
 from pathlib import Path
 
 from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
-from qpbench.cli.common import add_results_options, add_time_limit_option, positive_int
+from qpbench.cli.common import (
+    add_results_options,
+    add_time_limit_option,
+    positive_int,
+    unique,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -55,17 +60,19 @@ def run(args: argparse.Namespace) -> int:
     from qpbench.bench.beyond import BeyondConfig, run_beyond
     from qpbench.bench.runner import split_list
 
+    cmd = "qpbench beyond"
+
     with cluster_session(args, "beyond") as address:
         summary = run_beyond(
             BeyondConfig(
                 problems=args.problems,
                 out=args.out,
-                levels=tuple(split_list(args.levels)),
-                solvers=tuple(split_list(args.solvers)),
+                levels=tuple(unique("--levels", split_list(args.levels), cmd)),
+                solvers=tuple(unique("--solvers", split_list(args.solvers), cmd)),
                 time_limit=args.time_limit,
                 workers=args.workers or 1,
                 cluster=address,
-                only=tuple(split_list(args.only)),
+                only=tuple(unique("--only", split_list(args.only), cmd)),
                 max_size=args.max_size,
                 progress=not args.no_progress,
             )

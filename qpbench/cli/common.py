@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import ast
 import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -27,30 +28,97 @@ def parse_settings(items: Sequence[str] | None) -> dict[str, Any]:
             value: Any = ast.literal_eval(text)
         except (ValueError, SyntaxError, MemoryError, RecursionError):
             value = text
-        settings[key.strip()] = value
+        key = key.strip()
+        if _NUMERIC_SETTING.search(key) and not _is_number(value):
+            raise UsageError(f"--set {key}: expected a finite number >= 0, got {text!r}")
+        settings[key] = value
     return settings
 
 
-def positive_seconds(text: str) -> float:
-    """argparse type: a finite number of seconds > 0."""
+#: Setting names that take a number: tolerances, iteration counts, time limits,
+#: step sizes (``eps_abs``, ``max_iter``, ``time_limit``, ``rho``, ...).
+_NUMERIC_SETTING = re.compile(r"(eps|tol|iter|time|limit|rho|sigma|alpha|gamma|lambda|step)", re.I)
+
+
+def _is_number(value: Any) -> bool:
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and value >= 0
+    )
+
+
+#: The largest number of seconds an option takes (about 11.6 days): beyond, a
+#: time limit or a run length is a typo, and Python's timers overflow.
+MAX_SECONDS = 1e6
+#: The largest count an option takes (repeats, workers, steps, ...).
+MAX_COUNT = 10**9
+
+
+def positive_seconds(text: str, maximum: float = MAX_SECONDS) -> float:
+    """argparse type: a finite number of seconds, 0 < value <= ``maximum``."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
     if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected seconds > 0, got {text}")
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, got {text}")
+    if value > maximum:
+        raise argparse.ArgumentTypeError(f"expected at most {maximum:g} s, got {text}")
+    return value
+
+
+def positive_number(text: str) -> float:
+    """argparse type: a finite number > 0 and <= :data:`MAX_SECONDS` (a factor, a shift)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and 0 < value <= MAX_SECONDS):
+        raise argparse.ArgumentTypeError(f"expected a finite number in (0, {MAX_SECONDS:g}], got {text}")
     return value
 
 
 def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
+    """argparse type: an integer, 1 <= value <= :data:`MAX_COUNT`."""
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
+    if not 1 <= value <= MAX_COUNT:
+        raise argparse.ArgumentTypeError(f"expected a whole number in 1..{MAX_COUNT}, got {value}")
     return value
+
+
+def nonnegative_int(text: str) -> int:
+    """argparse type: an integer, 0 <= value <= :data:`MAX_COUNT`."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 0 <= value <= MAX_COUNT:
+        raise argparse.ArgumentTypeError(f"expected a whole number in 0..{MAX_COUNT}, got {value}")
+    return value
+
+
+def unique(option: str, values: Sequence[Any], command: str = "qpbench") -> list[Any]:
+    """``values`` without repeats (first kept); a note on stderr names each one removed.
+
+    Paths are compared resolved, so ``d`` and ``./d`` are one folder.
+    """
+    import sys
+
+    out: list[Any] = []
+    seen: set[Any] = set()
+    for v in values:
+        key = v.resolve() if isinstance(v, Path) else v
+        if key in seen:
+            print(f"{command}: note: {option}: duplicate {str(v)!r} removed", file=sys.stderr)
+        else:
+            seen.add(key)
+            out.append(v)
+    return out
 
 
 def add_results_options(p: argparse.ArgumentParser, bars: str = "bar") -> None:

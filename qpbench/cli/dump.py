@@ -6,20 +6,15 @@ import argparse
 import time
 from pathlib import Path
 
-from qpbench.cli.common import UsageError, loop_solver, parse_settings, positive_int
+from qpbench.cli.common import (
+    UsageError,
+    loop_solver,
+    parse_settings,
+    positive_int,
+    positive_seconds,
+    unique,
+)
 from qpbench.errors import EXIT_INTERRUPTED, EXIT_OK
-
-
-def _stop(text: str) -> float:
-    import math
-
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, got {text}")
-    return value
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -44,7 +39,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--every", type=positive_int, default=1, help="write every K-th step only")
     p.add_argument("--steps", help="also write the steps A-B (e.g. 195-215)")
     p.add_argument(
-        "--stop", type=_stop, metavar="SECONDS", help="run only the first SECONDS of the scenario"
+        "--stop", type=positive_seconds, metavar="SECONDS", help="run only the first SECONDS of the scenario"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -60,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     from qpbench.instances.dump import dump_scenario, parse_step_filter
     from qpbench.model.scenario import load_scenario
 
-    scenarios = [load_scenario(name) for name in args.scenario]  # validate all first
+    scenarios = [load_scenario(name) for name in unique("SCENARIO", args.scenario, "qpbench dump")]  # validate all first
     solver = loop_solver(args.solver, parse_settings(args.set), not args.cold)
     try:
         keep = parse_step_filter(args.every, args.steps)

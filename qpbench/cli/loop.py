@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
-from qpbench.cli.common import add_closed_loop_options, add_results_options
+from qpbench.cli.common import add_closed_loop_options, add_results_options, unique
 from qpbench.errors import EXIT_FAILED, EXIT_OK
 
 
@@ -35,6 +35,8 @@ def run(args: argparse.Namespace) -> int:
     from qpbench.loop.compare import CONFIGS, LoopRunConfig, installed_configs, run_loops
     from qpbench.model.scenario import load_scenario
 
+    args.scenarios = unique("SCENARIO", args.scenarios, "qpbench loop")
+    args.configs = unique("--configs", args.configs, "qpbench loop")
     for name in args.scenarios:  # bad input before a cluster is started
         load_scenario(name)
     known = [CONFIGS[c] for c in args.configs if c in CONFIGS]  # unknown: run_loops says so

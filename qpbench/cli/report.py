@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from qpbench.cli.common import positive_number, unique
 from qpbench.errors import EXIT_OK
 
 
@@ -26,7 +27,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--shift",
-        type=float,
+        type=positive_number,
         default=SHIFT,
         metavar="S",
         help=f"shift of the shifted geometric mean, in s (default {SHIFT:g})",
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
 
     path = build_report(
         ReportConfig(
-            results=tuple(args.results),
+            results=tuple(unique("RESULTS", args.results, "qpbench report")),
             out=args.out,
             shift=args.shift,
             figures=not args.no_figures,

@@ -13,6 +13,7 @@ from qpbench.cli.common import (
     add_time_limit_option,
     positive_int,
     positive_seconds,
+    unique,
 )
 
 
@@ -126,18 +127,20 @@ def run(args: argparse.Namespace) -> int:
     """Parse into a :class:`~qpbench.bench.runner.SolveConfig`, run, print the summary."""
     from qpbench.bench.runner import SolveConfig, run_solve, split_list
 
+    cmd = "qpbench solve"
+
     config = SolveConfig(
-        dirs=tuple(args.dirs),
-        solvers=tuple(split_list(args.solvers)),
-        settings=tuple(split_list(args.settings)),
-        starts=tuple(split_list(args.start)),
+        dirs=tuple(unique("DIR", args.dirs, cmd)),
+        solvers=tuple(unique("--solvers", split_list(args.solvers), cmd)),
+        settings=tuple(unique("--settings", split_list(args.settings), cmd)),
+        starts=tuple(unique("--start", split_list(args.start), cmd)),
         repeats=args.repeats,
         out=args.out,
         time_limit=args.time_limit,
         reference_time_limit=args.reference_time_limit,
         max_steps=args.max_steps,
         progress=not args.no_progress,
-        formulations=tuple(args.formulations),
+        formulations=tuple(unique("--formulations", args.formulations, cmd)),
         warm_mode=args.warm_mode,
         tau=args.tau,
         time_limit_taus=args.time_limit_taus,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
-from qpbench.cli.common import add_closed_loop_options, add_results_options
+from qpbench.cli.common import add_closed_loop_options, add_results_options, unique
 from qpbench.errors import EXIT_FAILED, EXIT_OK
 
 
@@ -48,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
 
     sweep = load_sweep(args.sweep)  # bad input before a cluster is started
     if args.configs:
+        args.configs = unique("--configs", args.configs, "qpbench sweep")
         check_configs(args.configs)
     configs = tuple(args.configs or sweep.configs)
     print(

@@ -39,16 +39,33 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--jobs",
-        type=int,
+        type=_jobs,
         default=0,
         help="worker processes (default 0: one per core, at most 2)",
     )
     p.set_defaults(func=run)
 
 
+def _jobs(text: str) -> int:
+    """argparse type of ``--jobs``: a whole number, 0 <= K <= 1024."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 0 <= value <= 1024:
+        raise argparse.ArgumentTypeError(f"expected a whole number in 0..1024, got {value}")
+    return value
+
+
 def run(args: argparse.Namespace) -> int:
     """Export, print a summary line (and one line per skipped file on stderr)."""
-    config = ExportConfig(inputs=tuple(args.dirs), format=args.format, out=args.out, jobs=args.jobs)
+    dirs = []
+    for d in args.dirs:
+        if any(d.resolve() == e.resolve() for e in dirs):
+            print(f"qpbench export: note: DIR: duplicate {str(d)!r} removed", file=sys.stderr)
+        else:
+            dirs.append(d)
+    config = ExportConfig(inputs=tuple(dirs), format=args.format, out=args.out, jobs=args.jobs)
     summary = export_instances(config)
     for item in summary.skipped:
         print(f"qpbench export: skipped {item.source}: {item.reason}", file=sys.stderr)

@@ -25,6 +25,8 @@ STEP_PATTERN = re.compile(r"step_(\d+)\.(?:npz|mat)$")
 #: Sparse (9) files beside the dense ones: ``step_00012.sparse.npz``.
 SPARSE_PATTERN = re.compile(r"step_(\d+)\.sparse\.npz$")
 _PATTERNS = {"condensed": STEP_PATTERN, "sparse": SPARSE_PATTERN}
+#: The largest step number a results table stores (int64).
+MAX_STEP = 2**63 - 1
 
 
 @dataclass(frozen=True)

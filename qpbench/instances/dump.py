@@ -65,6 +65,8 @@ def parse_step_filter(every: int = 1, window: str | None = None) -> StepFilter:
             lo, hi = int(a), int(b)
         except ValueError:
             raise ValueError(f"--steps must look like 195-215, got {window!r}") from None
+        if lo < 0 or hi < lo:
+            raise ValueError(f"--steps A-B needs 0 <= A <= B, got {window!r}")
     if every < 1:
         raise ValueError(f"--every must be >= 1, got {every}")
 
