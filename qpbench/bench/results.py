@@ -423,9 +423,7 @@ class ResultsStore:
         Rows of instances not in ``current`` are kept.
         """
         stale = {
-            key
-            for key, sha in self._sha.items()
-            if key[0] in current and sha != current[key[0]]
+            key for key, sha in self._sha.items() if key[0] in current and sha != current[key[0]]
         }
         if not stale:
             return 0

@@ -397,7 +397,8 @@ def _tau(path: Path, value: Any) -> float:
     """
     arr = np.asarray(value)
     if arr.shape != () or arr.dtype.kind not in "iuf":
-        raise InstanceError(path, f"metadata 'tau' must be a number of seconds, got {arr.dtype}{list(arr.shape)}")
+        got = f"{arr.dtype} of shape {arr.shape}"
+        raise InstanceError(path, f"metadata 'tau' must be a number of seconds, got {got}")
     tau = float(arr)
     if not (math.isfinite(tau) and tau > 0):
         raise InstanceError(path, f"metadata 'tau' must be finite and > 0 s, got {tau}")

@@ -76,7 +76,9 @@ def positive_number(text: str) -> float:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not (math.isfinite(value) and 0 < value <= MAX_SECONDS):
-        raise argparse.ArgumentTypeError(f"expected a finite number in (0, {MAX_SECONDS:g}], got {text}")
+        raise argparse.ArgumentTypeError(
+            f"expected a finite number in (0, {MAX_SECONDS:g}], got {text}"
+        )
     return value
 
 

@@ -39,7 +39,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--every", type=positive_int, default=1, help="write every K-th step only")
     p.add_argument("--steps", help="also write the steps A-B (e.g. 195-215)")
     p.add_argument(
-        "--stop", type=positive_seconds, metavar="SECONDS", help="run only the first SECONDS of the scenario"
+        "--stop",
+        type=positive_seconds,
+        metavar="SECONDS",
+        help="run only the first SECONDS of the scenario",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -55,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     from qpbench.instances.dump import dump_scenario, parse_step_filter
     from qpbench.model.scenario import load_scenario
 
-    scenarios = [load_scenario(name) for name in unique("SCENARIO", args.scenario, "qpbench dump")]  # validate all first
+    names = unique("SCENARIO", args.scenario, "qpbench dump")
+    scenarios = [load_scenario(name) for name in names]  # validate all first
     solver = loop_solver(args.solver, parse_settings(args.set), not args.cold)
     try:
         keep = parse_step_filter(args.every, args.steps)
