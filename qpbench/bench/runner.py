@@ -376,7 +376,7 @@ def _open(
         If the file is invalid.
     """
     problem, meta, _ = load_instance(r.path) if cache is None else cache.get(r.path)
-    tau = _tau(r.path, meta["tau"]) if "tau" in meta else tau_default
+    tau = float(meta["tau"]) if "tau" in meta else tau_default  # checked when loaded
     if r.path.parent not in manifests:
         manifests[r.path.parent] = discovery.manifest_hashes(r.path.parent)
     expected = manifests[r.path.parent].get(r.path.name)
@@ -385,24 +385,6 @@ def _open(
         raise InstanceError(r.path, "sha256 differs from manifest.json")
     n, n_eq, n_ineq = discovery.sizes(problem)
     return _Instance(r, sha, n, n_eq, n_ineq, tau), problem
-
-
-def _tau(path: Path, value: Any) -> float:
-    """The metadata ``tau`` of an instance file [s]: a finite number > 0.
-
-    Raises
-    ------
-    InstanceError
-        If it is of another type (a string, an array) or out of range.
-    """
-    arr = np.asarray(value)
-    if arr.shape != () or arr.dtype.kind not in "iuf":
-        got = f"{arr.dtype} of shape {arr.shape}"
-        raise InstanceError(path, f"metadata 'tau' must be a number of seconds, got {got}")
-    tau = float(arr)
-    if not (math.isfinite(tau) and tau > 0):
-        raise InstanceError(path, f"metadata 'tau' must be finite and > 0 s, got {tau}")
-    return tau
 
 
 def drop_stale_rows(

@@ -19,6 +19,7 @@ from qpsolvers import Problem
 
 from qpbench.errors import InstanceError
 from qpbench.instances.format import read_instance
+from qpbench.instances.metadata import check_metadata
 from qpbench.instances.sparse_file import read_sparse_instance
 
 logger = logging.getLogger(__name__)
@@ -61,8 +62,10 @@ def load_instance(path: Path | str) -> tuple[Problem, dict[str, np.ndarray], str
         return read_mat_problem(path), {}, CONDENSED
     if formulation_of(path) == SPARSE:
         sparse = read_sparse_instance(path)
+        check_metadata(path, sparse.meta)
         return sparse.problem, sparse.meta, SPARSE
     dense = read_instance(path)
+    check_metadata(path, dense.meta)
     return dense.problem, dense.meta, CONDENSED
 
 
