@@ -99,6 +99,9 @@ LOCK_FILE = ".lock"
 
 #: Locks held by this process; a forked child closes its copies (see below).
 _HELD: set[int] = set()
+#: Lock file (resolved) → [descriptor, holders] of the shared locks this process
+#: holds: a later :class:`FolderLock` on the same folder in this process joins it.
+_BY_PATH: dict[str, list[int]] = {}
 
 
 def _close_inherited_locks() -> None:
@@ -108,6 +111,7 @@ def _close_inherited_locks() -> None:
         with contextlib.suppress(OSError):
             os.close(fd)
     _HELD.clear()
+    _BY_PATH.clear()
 
 
 if hasattr(os, "register_at_fork"):
@@ -144,7 +148,10 @@ class FolderLock:
 
     The lock file holds the holder's PID and command. The kernel drops an
     ``flock`` when its holder dies, however it dies, so a stale lock file of a
-    killed run never blocks the next one.
+    killed run never blocks the next one. A ``shared`` lock is re-entrant within
+    its process: the command line holds one on a command's ``--out`` for the
+    whole command, so that no other command writes there meanwhile, and the
+    stores inside the command join it.
 
     Parameters
     ----------
@@ -152,6 +159,8 @@ class FolderLock:
         The folder (created).
     what
         The command taking it, written into the lock file (e.g. ``"qpbench solve"``).
+    shared
+        Let later locks of this process on the same folder join this one.
 
     Raises
     ------
@@ -159,10 +168,16 @@ class FolderLock:
         If another process holds the lock.
     """
 
-    def __init__(self, folder: Path | str, what: str = "qpbench") -> None:
+    def __init__(self, folder: Path | str, what: str = "qpbench", shared: bool = False) -> None:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.path = self.folder / LOCK_FILE
+        self._key = str(self.path.resolve())
+        held = _BY_PATH.get(self._key)
+        if held is not None:
+            held[1] += 1
+            self._fd: int | None = held[0]
+            return
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -175,12 +190,21 @@ class FolderLock:
             raise
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"PID {os.getpid()} ({what})\n".encode(), 0)
-        self._fd: int | None = fd
+        self._fd = fd
         _HELD.add(fd)
+        if shared:
+            _BY_PATH[self._key] = [fd, 1]
 
     def release(self) -> None:
         """Give the lock up (the lock file stays; it is harmless without its flock)."""
         if self._fd is not None:
+            held = _BY_PATH.get(self._key)
+            if held is not None and held[0] == self._fd and held[1] > 1:
+                held[1] -= 1
+                self._fd = None
+                return
+            if held is not None and held[0] == self._fd:
+                _BY_PATH.pop(self._key, None)
             _HELD.discard(self._fd)
             with contextlib.suppress(OSError):
                 os.ftruncate(self._fd, 0)

@@ -52,6 +52,7 @@ from qpbench.bench.beyond_results import (
 from qpbench.bench.runner import RunSummary, SolverChoice, resolve_solvers, split_list
 from qpbench.bench.worker import SolveTask, Worker
 from qpbench.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, QPBenchError, RunError, one_line
+from qpbench.fileio import FolderLock
 from qpbench.instances.dense_sets import DENSE_DIR, count_constraints, load_dense_set
 from qpbench.solvers import kkt
 from qpbench.solvers.settings import LEVELS, SOLVERS, SettingsLevel, custom_solver_info
@@ -326,7 +327,12 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
     if not solvers:
         summary.nothing_to_run = True
         return summary
-    store = BeyondStore(folder)
+    out_lock = FolderLock(config.out, "qpbench beyond", shared=True)  # one command per --out
+    try:
+        store = BeyondStore(folder)
+    except BaseException:
+        out_lock.release()
+        raise
     try:
         other = sorted(t for t in store.time_limits if float(t) != config.time_limit)
         if other:
@@ -372,7 +378,10 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
             _run_jobs(jobs, config, store, summary, bar)
         bar.close()
     finally:
-        store.close()
+        try:
+            store.close()
+        finally:
+            out_lock.release()
     summary.seconds = time.perf_counter() - started
     return summary
 

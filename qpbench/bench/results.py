@@ -381,7 +381,7 @@ class ResultsStore:
     def __init__(self, out_dir: Path | str) -> None:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self._lock = FolderLock(self.out_dir, "qpbench solve")
+        self._lock = FolderLock(self.out_dir, "qpbench solve", shared=True)
         self.parquet_path = self.out_dir / RESULTS_FILE
         self.journal_path = self.out_dir / JOURNAL_FILE
         try:

@@ -360,7 +360,7 @@ def _reopens_from_store(store: ResultsStore) -> dict[tuple[str, str, str], int]:
 
 def _open(
     r: discovery.InstanceRef,
-    manifests: dict[Path, dict[str, str]],
+    manifests: dict[Path, dict[str, str] | InstanceError],
     cache: InstanceCache | None = None,
     tau_default: float | None = None,
 ) -> tuple[_Instance, Any]:
@@ -378,8 +378,14 @@ def _open(
     problem, meta, _ = load_instance(r.path) if cache is None else cache.get(r.path)
     tau = float(meta["tau"]) if "tau" in meta else tau_default  # checked when loaded
     if r.path.parent not in manifests:
-        manifests[r.path.parent] = discovery.manifest_hashes(r.path.parent)
-    expected = manifests[r.path.parent].get(r.path.name)
+        try:
+            manifests[r.path.parent] = discovery.manifest_hashes(r.path.parent)
+        except InstanceError as exc:
+            manifests[r.path.parent] = exc
+    hashes = manifests[r.path.parent]
+    if isinstance(hashes, InstanceError):
+        raise InstanceError(r.path, f"cannot check sha256: {hashes}")
+    expected = hashes.get(r.path.name)
     sha = sha256_file(r.path)
     if expected is not None and expected != sha:
         raise InstanceError(r.path, "sha256 differs from manifest.json")
@@ -579,7 +585,7 @@ def open_instances(
     summary: RunSummary,
 ) -> Opened:
     """Read, validate and find the reference of each instance; invalid files are named."""
-    manifests: dict[Path, dict[str, str]] = {}
+    manifests: dict[Path, dict[str, str] | InstanceError] = {}
     found: list[tuple[_Instance, Any]] = []
     for r in refs:
         try:

@@ -13,9 +13,14 @@
      "complete": true}
 
 An invalid instance (unreadable, NaN, sha256 differing from its dump
-manifest, ...) is skipped and listed under ``skipped``; the others are
-exported. Every file is written under a temporary name and renamed, so no
-partial file is left behind.
+manifest, a dump manifest that cannot be read, ...) is skipped and listed under
+``skipped``; the others are exported. Every file is written under a temporary
+name and renamed, so no partial file is left behind. One command at a time
+writes an output folder (``OUT/.lock``, as for ``qpbench solve``). The manifest
+describes the files on disk: at the end of a complete run, the
+``<scenario>/step_NNNNN.<format>`` files under ``OUT`` that this run did not
+write (left by an earlier export, or of an instance now skipped) are removed;
+an interrupted run lists them under ``stale`` instead.
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ from qpsolvers import Problem
 # The instance reader and dump-folder discovery: the only imports from the
 # instances layer (retarget here when modules move).
 from qpbench.errors import InstanceError, QPBenchError
-from qpbench.fileio import sha256_file, write_atomic
+from qpbench.fileio import FolderLock, sha256_file, write_atomic
 from qpbench.instances.discovery import InstanceRef, discover, manifest_hashes
 from qpbench.instances.format import read_instance
 from qpbench.versions import package_versions
@@ -197,12 +202,16 @@ class _Task:
     ref: InstanceRef
     target: Path
     expected_sha256: str | None
+    #: Why the dump manifest cannot be read (the file is then skipped), or None.
+    manifest_problem: str | None = None
 
 
 def _export_one(task: _Task, fmt: Format) -> dict[str, Any]:
     """Read, check and write one instance; a record for the manifest or a skip."""
     ref = task.ref
     try:
+        if task.manifest_problem is not None:
+            raise InstanceError(ref.path, f"cannot check sha256: {task.manifest_problem}")
         try:
             problem = read_instance(ref.path).problem
         except InstanceError:
@@ -281,6 +290,22 @@ def export_instances(config: ExportConfig) -> ExportSummary:
     start = time.perf_counter()
     refs = collect(config.inputs)
     out = Path(config.out)
+    with FolderLock(out, "qpbench export", shared=True):  # one command at a time into out
+        return _export_locked(config, refs, out, start)
+
+
+def _stale_files(out: Path, fmt: Format, written: set[str]) -> list[str]:
+    """``<scenario>/step_NNNNN.<fmt>`` files under ``out`` not in ``written`` (POSIX names)."""
+    return sorted(
+        name
+        for path in out.glob(f"*/step_*.{fmt}")
+        if (name := path.relative_to(out).as_posix()) not in written and path.is_file()
+    )
+
+
+def _export_locked(
+    config: ExportConfig, refs: list[InstanceRef], out: Path, start: float
+) -> ExportSummary:
     previous = _previous_format(out)
     if previous is not None and previous != config.format:
         raise ExportError(
@@ -291,16 +316,21 @@ def export_instances(config: ExportConfig) -> ExportSummary:
     hashes: dict[Path, dict[str, str]] = {}
     scenarios: dict[str, dict[str, Any]] = {}
     tasks: list[_Task] = []
+    problems: dict[Path, str] = {}
     for ref in refs:
         folder = ref.path.parent
         if folder not in hashes:
-            hashes[folder] = manifest_hashes(folder)
+            try:
+                hashes[folder] = manifest_hashes(folder)
+            except InstanceError as exc:
+                hashes[folder] = {}
+                problems[folder] = str(exc)
             scenarios[ref.scenario] = {
                 "source": str(folder),
                 "scenario": _scenario_metadata(folder),
             }
         target = out / output_name(ref, config.format)
-        tasks.append(_Task(ref, target, hashes[folder].get(ref.path.name)))
+        tasks.append(_Task(ref, target, hashes[folder].get(ref.path.name), problems.get(folder)))
 
     summary = ExportSummary(out=out, format=config.format)
     files: list[dict[str, Any]] = []
@@ -320,6 +350,12 @@ def export_instances(config: ExportConfig) -> ExportSummary:
             summary.exported.append(name)
         complete = True
     finally:  # an interrupted export still indexes what it wrote
+        stale = _stale_files(out, config.format, {f["file"] for f in files})
+        if complete:
+            for name in stale:
+                logger.info("removing stale %s", name)
+                (out / name).unlink(missing_ok=True)
+            stale = []
         manifest = {
             "format": EXPORT_FORMAT,
             "export_format": config.format,
@@ -329,6 +365,7 @@ def export_instances(config: ExportConfig) -> ExportSummary:
             "scenarios": scenarios,
             "files": files,
             "skipped": skipped,
+            "stale": stale,
             "complete": complete,
         }
         summary.manifest = out / MANIFEST

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import qpsolvers
 
+from qpbench.errors import InstanceError
+
 logger = logging.getLogger(__name__)
 
 #: Condensed (10) step files: the instance format, qpsolvers' ``Problem.save``
@@ -110,14 +112,30 @@ def manifest_hashes(scenario_dir: Path) -> dict[str, str]:
     """File name → sha256 from a scenario's ``manifest.json``, if it lists them.
 
     Accepts ``"files"`` as a list of ``{"name", "sha256"}`` objects or as a
-    ``{name: sha256}`` mapping; anything else gives an empty dict.
+    ``{name: sha256}`` mapping. No ``manifest.json`` (a folder of one's own QPs),
+    or one without ``"files"``, gives an empty dict: nothing to check against.
+
+    Raises
+    ------
+    InstanceError
+        Naming ``manifest.json``, if it is unreadable, not JSON, not a JSON
+        object, or its ``"files"`` is neither a list nor an object: the files
+        beside it cannot be checked, and are skipped rather than run unchecked.
     """
     path = Path(scenario_dir) / "manifest.json"
     try:
-        manifest = json.loads(path.read_text())
-    except (OSError, ValueError):
+        manifest = json.loads(path.read_bytes())
+    except FileNotFoundError:
         return {}
-    files = manifest.get("files") if isinstance(manifest, dict) else None
+    except OSError as exc:
+        raise InstanceError(path, f"unreadable: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise InstanceError(path, f"not valid JSON ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise InstanceError(path, f"not a JSON object (a {type(manifest).__name__})")
+    files = manifest.get("files")
+    if files is not None and not isinstance(files, dict | list):
+        raise InstanceError(path, "'files' is neither a list nor an object")
     out: dict[str, str] = {}
     if isinstance(files, dict):
         out = {str(k): str(v) for k, v in files.items() if isinstance(v, str)}

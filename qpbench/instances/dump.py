@@ -148,11 +148,8 @@ def dump_scenario(
             f"dump: --stop {stop} s is shorter than one step (tau = {scenario.tau} s)"
         )
     folder = out / scenario.name
-    lock = FolderLock(folder, "qpbench dump")
-    try:
+    with FolderLock(out, "qpbench dump", shared=True), FolderLock(folder, "qpbench dump"):
         return _dump_locked(scenario, folder, solver, keep, progress, stop, n_steps, sparse)
-    finally:
-        lock.release()
 
 
 def _dump_locked(

@@ -380,7 +380,7 @@ def compare(
     configs, skipped = installed_configs(configs)
     for name, reason in skipped:
         logger.warning("loop config %s skipped: %s", name, reason)
-    with FolderLock(out / LOOP_DIR, "qpbench loop"):
+    with FolderLock(out, "qpbench loop", shared=True), FolderLock(out / LOOP_DIR, "qpbench loop"):
         record_run(out, "qpbench loop")
         return _compare_locked(
             scenarios, configs, out, time_limit, stop, force, progress, cluster, workers

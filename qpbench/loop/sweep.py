@@ -454,7 +454,8 @@ def run_sweep(config: SweepConfig) -> pd.DataFrame:
     check_configs(configs)
     stop = config.stop if config.stop is not None else sweep.stop
     folder = sweep_folder(config.out, sweep.name)
-    with FolderLock(folder, "qpbench sweep"):  # one run at a time into a sweep folder
+    # one command at a time into --out, one run at a time into a sweep folder
+    with FolderLock(config.out, "qpbench sweep", shared=True), FolderLock(folder, "qpbench sweep"):
         record_run(config.out, "qpbench sweep")
         return _run_locked(config, sweep, configs, stop, folder)
 

@@ -7,12 +7,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from qpbench.fileio import write_atomic
+from qpbench.fileio import FolderLock, write_atomic
 from qpbench.report.beyond import section_beyond
 from qpbench.report.formulations import section_formulations
 from qpbench.report.glance import section_glance
 from qpbench.report.header import section_header
-from qpbench.report.inputs import load_inputs
+from qpbench.report.inputs import Inputs, load_inputs
 from qpbench.report.levels import section_levels, section_no_reference
 from qpbench.report.mpc import section_mpc
 from qpbench.report.plots import FigureWriter, paper_figures, solver_figures
@@ -55,7 +55,13 @@ def write_report(
 ) -> Path:
     """Read ``dirs``, write ``out/report.md`` and ``out/figures/*.png``; return the report."""
     inputs = load_inputs(dirs)
-    out.mkdir(parents=True, exist_ok=True)
+    with FolderLock(out, "qpbench report", shared=True):  # one command at a time into out
+        return _write_locked(inputs, dirs, out, shift, with_figures)
+
+
+def _write_locked(
+    inputs: Inputs, dirs: Sequence[Path], out: Path, shift: float, with_figures: bool
+) -> Path:
     body: list[str] = []
     if inputs.results is not None and len(inputs.results):
         body.append(section_families(inputs.results))
