@@ -81,9 +81,24 @@ def resolve(cluster: str | None, workers: int | None) -> str | None:
     """
     if cluster is None:
         return LOCAL if workers is not None and workers > 1 else None
-    if cluster == LOCAL or "://" in cluster:
+    if cluster == LOCAL:
         return cluster
-    raise ClusterError(f"--cluster must be 'local' or tcp://HOST:PORT, got {cluster!r}")
+    scheme, sep, rest = cluster.partition("://")
+    if not sep:
+        raise ClusterError(f"--cluster must be 'local' or tcp://HOST:PORT, got {cluster!r}")
+    if scheme not in SCHEMES:
+        raise ClusterError(
+            f"--cluster {cluster!r}: unknown address scheme {scheme!r} "
+            f"(known: {', '.join(SCHEMES)}; e.g. tcp://HOST:PORT)"
+        )
+    host, colon, port = rest.rpartition(":") if ":" in rest else (rest, "", "")
+    if not host or (colon and not (port.isdigit() and 0 < int(port) < 65536)):
+        raise ClusterError(f"--cluster {cluster!r}: expected {scheme}://HOST:PORT")
+    return cluster
+
+
+#: The address schemes of a Dask scheduler that ``--cluster`` takes.
+SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
 
 
 @dataclass

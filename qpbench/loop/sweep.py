@@ -363,15 +363,23 @@ def read_sweep_summary(folder: Path) -> pd.DataFrame:
     Raises
     ------
     QPBenchError
-        If it exists but cannot be read.
+        If it exists but cannot be read, or is not a sweep summary (no
+        ``point``, ``config``, ``status`` or ``msre`` column, or a non-numeric
+        ``msre``, e.g. another tool's ``summary.csv``).
     """
     path = folder / SUMMARY
     if not path.exists():
         return pd.DataFrame(columns=["point", *RESULT_COLUMNS])
     try:
-        return pd.read_csv(path)
-    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
+        table = pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as exc:
         raise QPBenchError(f"{path}: unreadable sweep summary: {exc}") from exc
+    missing = [c for c in ("point", "config", "status", "msre") if c not in table.columns]
+    if missing:
+        raise QPBenchError(f"{path}: not a qpbench sweep summary (no column {missing[0]!r})")
+    if len(table) and not pd.api.types.is_numeric_dtype(table["msre"]):
+        raise QPBenchError(f"{path}: not a qpbench sweep summary (column 'msre' not numeric)")
+    return table
 
 
 def _write_summary(folder: Path, sweep: Sweep, table: pd.DataFrame) -> None:

@@ -130,6 +130,8 @@ def _read_results(folder: Path, inputs: Inputs) -> pd.DataFrame | None:
         return None
     try:
         df = load_results(folder)
+    except QPBenchError:  # names the file already
+        raise
     except Exception as exc:  # pyarrow raises many types on a corrupt file
         raise ReportError(f"{folder}: unreadable results table: {exc}") from exc
     missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
@@ -176,6 +178,10 @@ def _read_loop(folder: Path, inputs: Inputs) -> pd.DataFrame | None:
         for col in ("scenario", "config", "status"):
             if col not in table.columns:
                 raise ReportError(f"{path}: loop summary lacks column {col!r}")
+        for col in ("msre", "recovery_time", "time_median"):
+            numeric = pd.api.types.is_numeric_dtype(table[col]) if col in table else True
+            if len(table) and not numeric:
+                raise ReportError(f"{path}: loop summary column {col!r} is not numeric")
         inputs.files.append((str(path), sha256_file(path)))
         return table
     table = _summary_from_records(folder)

@@ -17,6 +17,7 @@ from typing import Any
 
 import pandas as pd
 
+from qpbench.errors import QPBenchError
 from qpbench.loop.sweep import META, SUMMARY, SWEEP_DIR, read_sweep_summary
 from qpbench.report.figures import sweep as sweep_figures
 from qpbench.report.markdown import margin_cell, markdown_table, number
@@ -54,16 +55,12 @@ class SweepResult:
 
 
 def find_sweeps(dirs: Sequence[Path]) -> list[SweepResult]:
-    """Every ``sweep/<name>/summary.csv`` under ``dirs`` (unreadable ones logged, skipped)."""
+    """Every ``sweep/<name>/summary.csv`` under ``dirs`` (a bad or foreign one is refused)."""
     found = []
     for d in dirs:
         for summary in sorted((Path(d) / SWEEP_DIR).glob(f"*/{SUMMARY}")):
             folder = summary.parent
-            try:
-                table = read_sweep_summary(folder)
-            except Exception as exc:  # one bad sweep must not take the report down
-                logger.warning("skipped sweep %s: %s", folder, exc)
-                continue
+            table = read_sweep_summary(folder)  # a foreign or bad file: refused by name
             columns: list[str] = []
             axes: list[str] = []
             try:
@@ -77,6 +74,12 @@ def find_sweeps(dirs: Sequence[Path]) -> list[SweepResult]:
                 columns = first[1 : first.index("config")] if "config" in first else []
             if not axes:
                 axes = [c for c in columns if not (c == "Nu" and "N" in columns)]
+            for c in columns:
+                if len(table) and not pd.api.types.is_numeric_dtype(table[c]):
+                    raise QPBenchError(
+                        f"{summary}: sweep parameter column {c!r} is not numeric "
+                        "(not a qpbench sweep summary?)"
+                    )
             if len(table) and columns:
                 found.append(SweepResult(folder.name, folder, columns, axes, table))
     return found
