@@ -17,6 +17,11 @@ process group reaches the parent as well, and the parent decides how to stop
 
 Processes that run solvers start with :func:`start_solver_child`, which also
 sends their stdout to the null device (:func:`silence_stdout`).
+
+No traceback of a child reaches the user: a child writing to a parent that is
+gone dies of SIGPIPE quietly (the default action, restored by
+:func:`die_with_parent`), and :func:`run_child` ends a child's work on any other
+error with one line (sent to the parent, or on stderr) and exit status 1.
 """
 
 from __future__ import annotations
@@ -30,6 +35,8 @@ import os
 import signal
 import sys
 import threading
+from collections.abc import Callable
+from typing import Any
 
 logger = logging.getLogger(__name__)
 
@@ -65,6 +72,30 @@ def _watch(parent: int) -> None:
         threading.Event().wait(POLL_SECONDS)
 
 
+def run_child(target: Callable[..., object], report: Any, *args: object) -> None:
+    """Run ``target(*args)`` as the whole work of a child process, with no traceback.
+
+    A lost parent (``BrokenPipeError``, ``ConnectionResetError``, ``EOFError``)
+    ends the child quietly; any other error (a full disk, a bug) as one line,
+    ``Type: message``, sent through ``report`` (a :class:`multiprocessing.connection.Connection`)
+    if given, else printed on stderr. Either way the exit status is 1.
+    """
+    from qpbench.errors import one_line
+
+    try:
+        target(*args)
+    except (BrokenPipeError, ConnectionResetError, EOFError):
+        os._exit(1)
+    except Exception as exc:
+        line = one_line(f"{type(exc).__name__}: {exc}")
+        with contextlib.suppress(Exception):
+            if report is not None:
+                report.send(line)
+            else:
+                print(f"qpbench: child process {os.getpid()}: {line}", file=sys.stderr, flush=True)
+        os._exit(1)
+
+
 def die_with_parent(parent: int | None = None, ignore_signals: bool = True) -> None:
     """Make this (child) process end when its parent process ends.
 
@@ -76,6 +107,8 @@ def die_with_parent(parent: int | None = None, ignore_signals: bool = True) -> N
         Ignore SIGINT and SIGTERM, leaving the stopping to the parent.
     """
     parent = _parent_pid() if parent is None else parent
+    # A write to a parent that is gone: die quietly, not with a BrokenPipeError.
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     if ignore_signals:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)

@@ -33,6 +33,7 @@ import importlib
 import importlib.util
 import logging
 import multiprocessing as mp
+import os
 import signal
 import statistics
 import time
@@ -232,7 +233,15 @@ def _child_main(conn: Connection, watchdog: Any) -> None:
     register_solvers()
     register_mpc_solvers()  # hpipm, qpoases, if casadi is installed
     warm_up()  # compile rnn/dnn now, inside the startup limit, not in a timed call
-    conn.send(("ready", list(qpsolvers.available_solvers)))
+    try:
+        conn.send(("ready", list(qpsolvers.available_solvers)))
+        _serve(conn, watchdog)
+    except (EOFError, BrokenPipeError, ConnectionResetError):  # the parent is gone
+        os._exit(1)
+
+
+def _serve(conn: Connection, watchdog: Any) -> None:
+    """The worker's task loop, until ``stop`` or the end of the pipe."""
     functions: dict[str, Callable[..., Any]] = {}  # resolved solve functions
     while True:
         try:

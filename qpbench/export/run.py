@@ -45,6 +45,7 @@ from qpbench.errors import InstanceError, QPBenchError
 from qpbench.fileio import FolderLock, sha256_file, write_atomic
 from qpbench.instances.discovery import InstanceRef, discover, manifest_hashes
 from qpbench.instances.format import read_instance
+from qpbench.procs import die_with_parent
 from qpbench.versions import package_versions
 
 from .mat import write_mat
@@ -231,7 +232,11 @@ def _export_one(task: _Task, fmt: Format) -> dict[str, Any]:
 
 
 def _worker_init() -> None:
-    """Pool worker: leave Ctrl-C to the parent; on terminate, clean up and exit."""
+    """Pool worker: leave Ctrl-C to the parent; on terminate, clean up and exit.
+
+    It dies with the parent (a ``kill -9`` of the export), quietly.
+    """
+    die_with_parent(ignore_signals=False)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def _exit(signum: int, frame: object) -> None:

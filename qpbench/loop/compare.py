@@ -12,6 +12,7 @@ solver that hangs or crashes the interpreter is recorded as ``timeout`` or
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -29,7 +30,7 @@ from qpbench.fileio import FolderLock, write_atomic
 from qpbench.loop.metrics import LoopMetrics
 from qpbench.loop.solver import LoopSolver
 from qpbench.model.scenario import Scenario, load_scenario
-from qpbench.procs import start_solver_child
+from qpbench.procs import run_child, start_solver_child
 from qpbench.solvers.settings import SOLVERS, runs_on
 from qpbench.versions import record_run
 
@@ -283,9 +284,12 @@ def run_config(
     }
     start = time.perf_counter()
     context = multiprocessing.get_context("fork")
+    errors, report = context.Pipe(duplex=False)  # the child's error, one line
     child = context.Process(
-        target=_run_one,
+        target=run_child,  # no traceback of the child reaches the user (a full disk, ...)
         args=(
+            _run_one,
+            report,
             scenario if scenario.path is None else str(scenario.path),
             config,
             str(record),
@@ -294,6 +298,7 @@ def run_config(
         daemon=True,
     )
     child.start()
+    report.close()
     try:
         child.join(time_limit)
     finally:  # an interrupted parent takes its child along
@@ -308,7 +313,12 @@ def run_config(
     elif child.exitcode != 0 or not metrics_file.exists():
         code = child.exitcode
         status = "crashed" if code is not None and code < 0 else "error"
-        row.update(status=status, complete=False, error=f"child exit code {code}")
+        message = f"child exit code {code}"
+        with contextlib.suppress(EOFError, OSError):
+            if errors.poll():
+                message = f"{errors.recv()} ({message})"
+        row.update(status=status, complete=False, error=message)
+    errors.close()
     else:
         metrics = json.loads(metrics_file.read_text())
         metrics_file.unlink()
