@@ -318,12 +318,12 @@ def run_config(
             if errors.poll():
                 message = f"{errors.recv()} ({message})"
         row.update(status=status, complete=False, error=message)
-    errors.close()
     else:
         metrics = json.loads(metrics_file.read_text())
         metrics_file.unlink()
         row.update(metrics)
         row["status"] = "ok"
+    errors.close()
     row["wall_time"] = time.perf_counter() - start
     if row["status"] != "ok":
         row["record"] = row["record"] if record.exists() else ""
