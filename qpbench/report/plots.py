@@ -16,7 +16,9 @@ from typing import Any
 import pandas as pd
 from matplotlib.figure import Figure
 
+from qpbench.errors import one_line
 from qpbench.model.robot import PANDA
+from qpbench.procs import run_child
 from qpbench.report import figures
 from qpbench.report.fig7 import GAMMAS, Fig7, Reading
 from qpbench.report.figures.style import (
@@ -48,8 +50,10 @@ def _draw(jobs: list[_Job], out: Path) -> dict[str, str]:
         try:
             figures.save(build(), out / "figures" / f"{name}.png")
         except Exception as exc:  # a figure must not take the whole report down
-            logger.exception("figure %s could not be drawn", name)
-            errors[name] = f"{type(exc).__name__}: {exc}"
+            # one line (a full disk fails every figure: no traceback for each)
+            errors[name] = one_line(f"{type(exc).__name__}: {exc}")
+            logger.warning("figure %s could not be drawn: %s", name, errors[name])
+            logger.debug("figure %s", name, exc_info=True)
     return errors
 
 
@@ -65,7 +69,10 @@ def _draw_in_child(jobs: list[_Job], out: Path, errors_file: Path, counter: Any)
             break
         errors.update(_draw([jobs[i]], out))
         done.append(jobs[i][1])
-    errors_file.write_text(json.dumps({"errors": errors, "done": done}))
+    try:
+        errors_file.write_text(json.dumps({"errors": errors, "done": done}))
+    except OSError:  # a full disk: the parent marks these figures as not drawn
+        os._exit(1)
 
 
 def _draw_forked(jobs: list[_Job], out: Path) -> dict[str, str]:
@@ -84,7 +91,8 @@ def _draw_forked(jobs: list[_Job], out: Path) -> dict[str, str]:
         for i in range(DRAW_PROCESSES):
             errors_file = Path(scratch) / f"errors-{i}.json"
             args = (jobs, out, errors_file, counter)
-            child = context.Process(target=_draw_in_child, args=args)
+            # run_child: a child's error (a full disk) is one line, not a traceback
+            child = context.Process(target=run_child, args=(_draw_in_child, None, *args))
             child.start()
             children.append((child, errors_file))
         for child, errors_file in children:
