@@ -13,12 +13,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
-import signal
 import sys
 from collections.abc import Sequence
 
 from qpbench.cli import all as all_cmd
-from qpbench.cli import beyond, dump, loop, report, scenarios, solve, sweep
+from qpbench.cli import beyond, dump, loop, report, scenarios, signals, solve, sweep
 from qpbench.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, QPBenchError, one_line
 from qpbench.export import cli as export
 
@@ -51,17 +50,38 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _interrupt(signum: int, frame: object) -> None:
-    # Once: a second SIGTERM (a process group killed twice, say) must not cut
-    # short the cleanup that writes the manifest and the results table.
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    raise KeyboardInterrupt
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``qpbench`` console script; returns the exit status."""
-    with contextlib.suppress(ValueError):  # not in the main thread
-        signal.signal(signal.SIGTERM, _interrupt)
+    """Entry point of the ``qpbench`` console script; returns the exit status.
+
+    Without ``argv`` (the process's own command line), the process ends here,
+    with status 130 if SIGINT or SIGTERM came at any moment
+    (:mod:`qpbench.cli.signals`); with ``argv`` (a call from Python), the
+    signal handlers are given back as they were.
+    """
+    saved = None if argv is None else signals.save()
+    try:
+        try:
+            status = _main(argv)
+        finally:
+            signals.note_only()
+    except KeyboardInterrupt:
+        signals.note_only()
+        with contextlib.suppress(Exception):
+            print("qpbench: interrupted; results written so far are kept", file=sys.stderr)
+        status = EXIT_INTERRUPTED
+    if signals.received:
+        status = EXIT_INTERRUPTED
+    if saved is None:
+        signals.exit_process(status)
+    signals.restore(saved)
+    return status
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    if signals.received:  # while the modules loaded
+        print("qpbench: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    signals.interrupting()
     try:
         args = build_parser().parse_args(argv)
     except _UsageError as exc:
