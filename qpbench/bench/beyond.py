@@ -359,7 +359,8 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
         n_tasks = 0
         # largest problems first: the slowest jobs start early, the workers end together
         for p in sorted(problems, key=lambda p: (-p.size, p.name)):
-            wanted = [(s, lv) for s in solvers for lv in config.levels]
+            levels = dict.fromkeys(config.levels)  # a level given twice runs once
+            wanted = [(s, lv) for s in solvers for lv in levels]
             todo = [(s, lv) for s, lv in wanted if not store.has((p.name, s.name, lv))]
             summary.present_rows += len(wanted) - len(todo)
             if todo:

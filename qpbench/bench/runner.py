@@ -278,7 +278,7 @@ def resolve_solvers(names: Sequence[str], summary: RunSummary) -> list[SolverCho
     register_solvers()
     register_mpc_solvers()  # hpipm, qpoases, if casadi is installed
     choices: list[SolverChoice] = []
-    for spec in split_list(names):
+    for spec in dict.fromkeys(split_list(names)):  # a name given twice runs once
         name, target = split_spec(spec)
         if target is not None:
             try:
@@ -516,8 +516,8 @@ def run_solve(config: SolveConfig) -> RunSummary:
     config.validate()
     started = time.perf_counter()
     summary = RunSummary(out=config.out)
-    levels = list(config.settings)
-    starts = list(config.starts)
+    levels = list(dict.fromkeys(config.settings))  # each given once
+    starts = list(dict.fromkeys(config.starts))
     solvers = resolve_solvers(config.solvers, summary)
     if not solvers:
         summary.nothing_to_run = True
