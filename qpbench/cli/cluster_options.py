@@ -7,7 +7,7 @@ import contextlib
 import sys
 from collections.abc import Iterator
 
-from qpbench.cli.common import positive_int
+from qpbench.cli.common import MAX_WORKERS, int_up_to
 
 
 def add_cluster_arguments(p: argparse.ArgumentParser) -> None:
@@ -23,7 +23,7 @@ def add_cluster_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--workers",
-        type=positive_int,
+        type=int_up_to(MAX_WORKERS),
         metavar="K",
         help="worker processes of a local cluster (K > 1 without --cluster means local)",
     )

@@ -6,7 +6,7 @@ import argparse
 import ast
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -91,6 +91,26 @@ def positive_int(text: str) -> int:
     if not 1 <= value <= MAX_COUNT:
         raise argparse.ArgumentTypeError(f"expected a whole number in 1..{MAX_COUNT}, got {value}")
     return value
+
+
+def int_up_to(maximum: int) -> Callable[[str], int]:
+    """argparse type: an integer, 1 <= value <= ``maximum`` (workers, repeats)."""
+
+    def parse(text: str) -> int:
+        value = positive_int(text)
+        if value > maximum:
+            raise argparse.ArgumentTypeError(
+                f"expected a whole number in 1..{maximum}, got {value}"
+            )
+        return value
+
+    return parse
+
+
+#: The most worker processes ``--workers`` starts.
+MAX_WORKERS = 256
+#: The most passes ``--repeats`` makes over each chain.
+MAX_REPEATS = 1000
 
 
 def nonnegative_int(text: str) -> int:

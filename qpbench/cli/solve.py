@@ -9,8 +9,10 @@ from pathlib import Path
 
 from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
 from qpbench.cli.common import (
+    MAX_REPEATS,
     add_results_options,
     add_time_limit_option,
+    int_up_to,
     positive_int,
     positive_seconds,
     unique,
@@ -75,7 +77,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--repeats",
-        type=positive_int,
+        type=int_up_to(MAX_REPEATS),
         default=DEFAULT_REPEATS,
         metavar="R",
         help="passes over each chain of steps, no warm-up; a row's runtime is the median "
