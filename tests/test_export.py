@@ -473,7 +473,9 @@ def test_export_skips_bad_files_by_name_and_writes_the_rest(fmt: str, tmp_path: 
         f"fig8-n5/step_00198.{fmt}",
         f"fig8-n5/step_00199.{fmt}",
     ]
-    written = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+    written = sorted(
+        p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file() and p.name != ".lock"
+    )
     assert written == sorted([*summary.exported, "manifest.json"])  # no temporary left
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["complete"] is True and manifest["export_format"] == fmt
