@@ -80,14 +80,12 @@ def run_child(target: Callable[..., object], report: Any, *args: object) -> None
     ``Type: message``, sent through ``report`` (a :class:`multiprocessing.connection.Connection`)
     if given, else printed on stderr. Either way the exit status is 1.
     """
-    from qpbench.errors import one_line
-
     try:
         target(*args)
     except (BrokenPipeError, ConnectionResetError, EOFError):
         os._exit(1)
     except Exception as exc:
-        line = one_line(f"{type(exc).__name__}: {exc}")
+        line = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
         with contextlib.suppress(Exception):
             if report is not None:
                 report.send(line)

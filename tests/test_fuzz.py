@@ -373,3 +373,95 @@ def test_zip_of_garbage_members_is_one_error(tmp_path: Path) -> None:
     with pytest.raises(InstanceError) as info:
         read_instance(path)
     assert _one_line(str(info.value)) and "allow_pickle" not in str(info.value)
+
+
+# ------------------------------------------------------ instance metadata
+
+METADATA_KEYS = ("tau", "t", "k", "N", "Nu", "theta", "u_prev", "r_d", "Q_diag", "scheme")
+
+
+@st.composite
+def metadata(draw: st.DrawFn) -> dict[str, np.ndarray]:
+    """Metadata members of every type and range: numbers, strings, arrays, NaN, ..."""
+    meta: dict[str, np.ndarray] = {}
+    for key in draw(st.lists(st.sampled_from(METADATA_KEYS), min_size=1, max_size=4)):
+        meta[key] = draw(
+            st.one_of(
+                arrays(),
+                st.floats(allow_nan=True, allow_infinity=True).map(np.float64),
+                st.integers(-(2**40), 2**40).map(np.int64),
+                st.sampled_from(["rhc", "man", "fast", ""]).map(np.array),
+            )
+        )
+    return meta
+
+
+@FAST
+@given(metadata())
+def test_instance_metadata_is_valid_or_one_error(meta: dict[str, np.ndarray]) -> None:
+    from qpbench.instances.load import load_instance
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "step_00000.npz"
+        members = {**_good_members(3), **{k: v for k, v in meta.items() if v.dtype != object}}
+        np.savez(path, **members)
+        try:
+            _, loaded, _ = load_instance(path)
+        except InstanceError as exc:
+            assert _one_line(str(exc)), str(exc)
+            return
+    if "tau" in loaded:  # what the runner reads back: a finite deadline > 0
+        tau = float(loaded["tau"])
+        assert np.isfinite(tau) and tau > 0
+    for key in ("N", "Nu", "k"):
+        if key in loaded:
+            assert int(loaded[key]) == float(loaded[key]) >= 0
+
+
+# ---------------------------------------------------- numeric CLI options
+
+NUMERIC_OPTIONS = [
+    (["solve", "D"], "--time-limit"),
+    (["solve", "D"], "--reference-time-limit"),
+    (["solve", "D"], "--tau"),
+    (["solve", "D"], "--time-limit-taus"),
+    (["solve", "D"], "--repeats"),
+    (["solve", "D"], "--max-steps"),
+    (["solve", "D"], "--workers"),
+    (["loop", "fig1"], "--stop"),
+    (["loop", "fig1"], "--time-limit"),
+    (["beyond"], "--time-limit"),
+    (["beyond"], "--max-size"),
+    (["dump", "fig1"], "--stop"),
+    (["dump", "fig1"], "--every"),
+    (["report", "D"], "--shift"),
+    (["export", "D", "--format", "qps"], "--jobs"),
+]
+
+numbers = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers(-(2**70), 2**70).map(str),
+    st.sampled_from(["1e308", "-0", "nan", "inf", "-inf", "1e-320", "0x10", "", "1_000", "5e"]),
+)
+
+
+@FAST
+@given(st.sampled_from(NUMERIC_OPTIONS), numbers)
+def test_numeric_options_parse_or_are_one_line_naming_the_option(
+    command: tuple[list[str], str], text: str
+) -> None:
+    """Every number is either in range (finite, > 0, not absurd) or refused up front."""
+    from qpbench.cli.common import MAX_SECONDS
+
+    head, option = command
+    argv = [a if a != "D" else "dumps" for a in head] + [f"{option}={text}"]
+    parser = app.build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except app._UsageError as exc:
+        assert option in str(exc) and _one_line(str(exc)), str(exc)
+        return
+    value = getattr(args, option.lstrip("-").replace("-", "_"))
+    assert np.isfinite(value) and 0 <= value <= max(MAX_SECONDS, 10**9), value
+    if isinstance(value, float):
+        assert value > 0 and value <= MAX_SECONDS

@@ -151,7 +151,7 @@ def test_absurd_numbers_are_refused_up_front_naming_the_option(
     argv = [str(tmp_path) if a in ("D", "R") else a for a in argv]
     code, _, err = run_main([*argv, "--out", str(out)], capsys)
     line = _one_line(code, err)
-    option = next(a for a in argv if a.startswith("--"))
+    option = [a for a in argv if a.startswith("--")][-1]
     assert option in line
     assert not out.exists()  # nothing written
 
