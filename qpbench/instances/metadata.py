@@ -49,12 +49,14 @@ SCHEMES = ("rhc", "man", "mvn")
 
 def _scalar(path: Path, key: str, value: np.ndarray) -> float:
     whole, lowest, inclusive = _SCALARS[key]
-    if value.shape != () or value.dtype.kind not in ("iu" if whole else "iuf"):
-        kind = "a whole number" if whole else "a number"
+    kind = "a whole number" if whole else "a number"
+    if value.shape != () or value.dtype.kind not in "iuf":
         raise InstanceError(
             path, f"metadata {key!r} must be {kind}, got {value.dtype} of shape {value.shape}"
         )
     x = float(value)
+    if whole and math.isfinite(x) and not x.is_integer():
+        raise InstanceError(path, f"metadata {key!r} must be {kind}, got {x}")
     if not math.isfinite(x) or x < lowest or (x == lowest and not inclusive):
         bound = f">= {lowest:g}" if inclusive else f"> {lowest:g}"
         raise InstanceError(path, f"metadata {key!r} must be finite and {bound}, got {x}")
