@@ -81,14 +81,18 @@ def test_rows_of_a_changed_instance_are_stale_and_recomputed(
     assert set(df["sha256"]) == {sha256_file(p) for p in sorted((dump / "toy").glob("*.npz"))}
 
 
-def test_every_counted_row_is_stored_and_an_unfit_step_number_is_named(
+def test_every_counted_row_is_stored_and_bad_files_are_skipped_by_name(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    dump, out = make_dump(tmp_path / "d", steps=2), tmp_path / "r"
+    """A step number beyond the table's int64 and a ``tau`` of the wrong type are named."""
+    dump, out = make_dump(tmp_path / "d", steps=3), tmp_path / "r"
     huge = dump / "toy" / f"step_{'9' * 20}.npz"
     write_qp(huge, 5)
+    write_qp(dump / "toy" / "step_00001.npz", 1, tau=np.array("fast"))
     code, text, err = _solve(dump, out, capsys)
-    assert code == EXIT_BAD_INPUT and huge.name in err and "too large" in err
+    assert code == EXIT_BAD_INPUT and "Traceback" not in err
+    assert huge.name in err and "too large" in err
+    assert "step_00001.npz" in err and "'tau'" in err
     counted = int(re.search(r"(\d+) new rows", text).group(1))
     assert counted == len(load_results(out)) == 2
 
@@ -115,16 +119,6 @@ def test_tau_metadata_of_a_wrong_type_or_range_is_refused(
     with pytest.raises(InstanceError, match=re.escape(reason)) as info:
         load_instance(path)
     assert "'tau'" in str(info.value) and str(path) in str(info.value)
-
-
-def test_a_bad_tau_file_is_skipped_by_name_and_the_others_run(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    dump, out = make_dump(tmp_path / "d", steps=3), tmp_path / "r"
-    write_qp(dump / "toy" / "step_00001.npz", 1, tau=np.array("fast"))
-    code, _, err = _solve(dump, out, capsys)
-    assert code == EXIT_BAD_INPUT and "step_00001.npz" in err and "'tau'" in err
-    assert "Traceback" not in err and len(load_results(out)) == 2
 
 
 @pytest.mark.parametrize(
@@ -192,7 +186,7 @@ def test_duplicates_in_list_options_are_removed_with_a_note(
 
     def fake(config):
         seen.append(config)
-        return beyond.BeyondSummary()
+        return beyond.BeyondSummary(path=tmp_path)
 
     monkeypatch.setattr(beyond, "run_beyond", fake)
     argv = ["beyond", "--solvers", "osqp", "osqp", "--levels", "default", "default"]
@@ -387,13 +381,13 @@ def test_a_figure_that_cannot_be_saved_is_one_warning(
     assert all(r.exc_info is None for r in caplog.records if r.levelname != "DEBUG")
 
 
-def _signal_at_random(argv: list[str], sig: int, n: int, seed: int) -> None:
-    """``qpbench ARGV`` gets ``sig`` at random moments up to its end: 130, no traceback."""
+def _signal_at_random(argv: list[str], sigs: tuple[int, ...], seed: int) -> None:
+    """``qpbench ARGV`` gets each of ``sigs`` at a random moment up to its end: 130."""
     rng = random.Random(seed)
     t0 = time.monotonic()
     finish(popen(*argv))
     full = time.monotonic() - t0
-    for i in range(n):
+    for i, sig in enumerate(sigs):
         delay = full * (1.0 - rng.random() ** 2)  # mostly near the end
         if i == 0:
             delay = full * 0.98  # at the end, where tqdm's atexit used to fail
@@ -412,8 +406,7 @@ def _signal_at_random(argv: list[str], sig: int, n: int, seed: int) -> None:
 
 
 def test_sigterm_and_sigint_at_any_moment_incl_the_end_give_130(tmp_path: Path) -> None:
-    _signal_at_random(["scenarios"], signal.SIGTERM, 2, 1)
-    _signal_at_random(["scenarios"], signal.SIGINT, 1, 2)
+    _signal_at_random(["scenarios"], (signal.SIGTERM, signal.SIGINT, signal.SIGTERM), 1)
 
 
 def test_export_killed_at_random_moments_leaves_a_true_manifest(tmp_path: Path) -> None:
