@@ -76,14 +76,15 @@ def run_child(target: Callable[..., object], report: Any, *args: object) -> None
     """Run ``target(*args)`` as the whole work of a child process, with no traceback.
 
     A lost parent (``BrokenPipeError``, ``ConnectionResetError``, ``EOFError``)
-    ends the child quietly; any other error (a full disk, a bug) as one line,
-    ``Type: message``, sent through ``report`` (a :class:`multiprocessing.connection.Connection`)
-    if given, else printed on stderr. Either way the exit status is 1.
+    or an interruption (a signal to the process group) ends the child quietly;
+    any other error (a full disk, a bug) with one line, ``Type: message``, sent
+    through ``report`` (a :class:`multiprocessing.connection.Connection`) if
+    given, else printed on stderr. Either way the exit status is 1.
     """
     try:
         target(*args)
-    except (BrokenPipeError, ConnectionResetError, EOFError):
-        os._exit(1)
+    except (BrokenPipeError, ConnectionResetError, EOFError, KeyboardInterrupt):
+        os._exit(1)  # the parent is gone, or stops the run (a signal to the group)
     except Exception as exc:
         line = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
         with contextlib.suppress(Exception):

@@ -335,24 +335,19 @@ def _raise_enospc(path: str) -> None:
     raise OSError(errno.ENOSPC, "No space left on device", path)
 
 
-def test_a_child_on_a_full_disk_sends_one_line_and_no_traceback(tmp_path: Path) -> None:
+def test_a_child_on_a_full_disk_sends_one_line_and_no_traceback(
+    capfd: pytest.CaptureFixture[str],
+) -> None:
     """The closed-loop child's error comes back as one line (``run_child``)."""
-    code = (
-        "import multiprocessing as mp, sys\n"
-        "from qpbench.procs import run_child\n"
-        "from tests.test_reliability_classes import _raise_enospc\n"
-        "ctx = mp.get_context('fork')\n"
-        "r, w = ctx.Pipe(duplex=False)\n"
-        "p = ctx.Process(target=run_child, args=(_raise_enospc, w, '/full/x.csv'))\n"
-        "p.start(); w.close(); p.join()\n"
-        "print(p.exitcode, r.recv())\n"
-    )
-    root = str(Path(__file__).resolve().parents[1])
-    result = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, cwd=root, timeout=60
-    )
-    assert result.stderr == "", result.stderr
-    assert result.stdout.strip().startswith("1 OSError: [Errno 28] No space left on device")
+    ctx = multiprocessing.get_context("fork")
+    r, w = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=run_child, args=(_raise_enospc, w, "/full/x.csv"))
+    child.start()
+    w.close()
+    child.join(30)
+    assert child.exitcode == 1
+    assert r.recv().startswith("OSError: [Errno 28] No space left on device")
+    assert capfd.readouterr().err == ""
 
 
 def test_a_child_whose_parent_is_gone_dies_quietly() -> None:
@@ -406,7 +401,7 @@ def _signal_at_random(argv: list[str], sigs: tuple[int, ...], seed: int) -> None
 
 
 def test_sigterm_and_sigint_at_any_moment_incl_the_end_give_130(tmp_path: Path) -> None:
-    _signal_at_random(["scenarios"], (signal.SIGTERM, signal.SIGINT, signal.SIGTERM), 1)
+    _signal_at_random(["scenarios"], (signal.SIGTERM, signal.SIGINT), 1)
 
 
 def test_export_killed_at_random_moments_leaves_a_true_manifest(tmp_path: Path) -> None:

@@ -430,7 +430,10 @@ class Worker:
         self.ensure_started()
         assert self._conn is not None
         self._watchdog[0] = 0.0
-        self._conn.send((kind, payload))
+        try:
+            self._conn.send((kind, payload))
+        except OSError:  # BrokenPipeError, ConnectionResetError: the child is gone
+            raise self._died(what) from None
         fallback = time.monotonic() + STARTUP_TIMEOUT  # until the child arms the watchdog
         while True:
             tag, value = self._wait_message(fallback, what)
