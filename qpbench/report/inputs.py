@@ -130,8 +130,8 @@ def _read_results(folder: Path, inputs: Inputs) -> pd.DataFrame | None:
         return None
     try:
         df = load_results(folder)
-    except QPBenchError:  # names the file already
-        raise
+    except QPBenchError as exc:  # names the file already
+        raise ReportError(str(exc)) from exc
     except Exception as exc:  # pyarrow raises many types on a corrupt file
         raise ReportError(f"{folder}: unreadable results table: {exc}") from exc
     missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
