@@ -60,6 +60,7 @@ from qpbench.bench.rows import Instance, make_row
 from qpbench.bench.runner import RunSummary, SolverChoice, resolve_solvers, split_list
 from qpbench.bench.worker import SolveTask, Worker, drive_workers
 from qpbench.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, QPBenchError, RunError
+from qpbench.fileio import FolderLock
 from qpbench.instances import discovery
 from qpbench.instances.dense_sets import DENSE_DIR, count_constraints, load_dense_set
 from qpbench.solvers.settings import LEVELS, SOLVERS, SettingsLevel, custom_solver_info
@@ -341,7 +342,12 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
     if not solvers:
         summary.nothing_to_run = True
         return summary
-    store = ResultsStore(folder, "qpbench beyond")
+    out_lock = FolderLock(config.out, "qpbench beyond", shared=True)  # one command per --out
+    try:
+        store = ResultsStore(folder, "qpbench beyond")
+    except BaseException:
+        out_lock.release()
+        raise
     try:
         stored = store.existing(["time_limit"])["time_limit"].dropna().unique()
         other = sorted(f"{t:g}" for t in stored if float(t) != config.time_limit)
@@ -370,7 +376,8 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
         n_tasks = 0
         # largest problems first: the slowest jobs start early, the workers end together
         for p in sorted(problems, key=lambda p: (-p.size, p.name)):
-            wanted = [(s, lv) for s in solvers for lv in config.levels]
+            levels = dict.fromkeys(config.levels)  # a level given twice runs once
+            wanted = [(s, lv) for s in solvers for lv in levels]
             key = instance_name(p.name)
             todo = [(s, lv) for s, lv in wanted if not store.has((key, s.name, lv, "cold"))]
             summary.present_rows += len(wanted) - len(todo)
@@ -390,7 +397,10 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
             _run_jobs(jobs, config, store, summary, bar)
         bar.close()
     finally:
-        store.close()
+        try:
+            store.close()
+        finally:
+            out_lock.release()
     summary.seconds = time.perf_counter() - started
     return summary
 

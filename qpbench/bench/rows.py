@@ -109,5 +109,6 @@ def make_row(
         "finished_at": datetime.now(UTC).isoformat(timespec="seconds"),
         "tau": inst.tau,
         "deadline_miss": deadline_miss(outcome.runtime, inst.tau),
+        "sha256": inst.sha256,
         **(extra or {}),
     }

@@ -129,6 +129,7 @@ class RunSummary:
     invalid: list[tuple[str, str]] = field(default_factory=list)
     skipped_solvers: list[tuple[str, str]] = field(default_factory=list)
     reference_failures: int = 0
+    stale_rows: int = 0
     interrupted: bool = False
 
     @property
@@ -150,6 +151,8 @@ class RunSummary:
             f"{self.present_rows} already present",
             f"{len(self.invalid)} invalid instance files skipped",
         ]
+        if self.stale_rows:
+            parts.insert(2, f"{self.stale_rows} stale rows dropped (instance file changed)")
         if self.reference_failures:
             parts.append(f"{self.reference_failures} instances without accepted reference")
         status = "interrupted" if self.interrupted else "done"
@@ -289,7 +292,7 @@ def resolve_solvers(names: Sequence[str], summary: RunSummary) -> list[SolverCho
     register_solvers()
     register_mpc_solvers()  # hpipm, qpoases, if casadi is installed
     choices: list[SolverChoice] = []
-    for spec in split_list(names):
+    for spec in dict.fromkeys(split_list(names)):  # a name given twice runs once
         name, target = split_spec(spec)
         if target is not None:
             try:
@@ -371,7 +374,7 @@ def _reopens_from_store(store: ResultsStore) -> dict[tuple[str, str, str], int]:
 
 def _open(
     r: discovery.InstanceRef,
-    manifests: dict[Path, dict[str, str]],
+    manifests: dict[Path, dict[str, str] | InstanceError],
     cache: InstanceCache | None = None,
     tau_default: float | None = None,
 ) -> tuple[_Instance, Any]:
@@ -387,15 +390,40 @@ def _open(
         If the file is invalid.
     """
     problem, meta, _ = load_instance(r.path) if cache is None else cache.get(r.path)
-    tau = float(meta["tau"]) if "tau" in meta else tau_default
+    tau = float(meta["tau"]) if "tau" in meta else tau_default  # checked when loaded
     if r.path.parent not in manifests:
-        manifests[r.path.parent] = discovery.manifest_hashes(r.path.parent)
-    expected = manifests[r.path.parent].get(r.path.name)
+        try:
+            manifests[r.path.parent] = discovery.manifest_hashes(r.path.parent)
+        except InstanceError as exc:
+            manifests[r.path.parent] = exc
+    hashes = manifests[r.path.parent]
+    if isinstance(hashes, InstanceError):
+        raise InstanceError(r.path, f"cannot check sha256: {hashes}")
+    expected = hashes.get(r.path.name)
     sha = sha256_file(r.path)
     if expected is not None and expected != sha:
         raise InstanceError(r.path, "sha256 differs from manifest.json")
     n, n_eq, n_ineq = discovery.sizes(problem)
     return _Instance(r, sha, n, n_eq, n_ineq, tau), problem
+
+
+def drop_stale_rows(
+    refs: list[discovery.InstanceRef], store: ResultsStore, summary: RunSummary
+) -> None:
+    """Drop the stored rows of every instance file whose content (sha256) changed."""
+    current: dict[str, str] = {}
+    for r in refs:
+        try:
+            current[r.name] = sha256_file(r.path)
+        except OSError as exc:
+            logger.warning("cannot hash %s: %s", r.path, exc)
+    summary.stale_rows += store.drop_stale(current)
+    if summary.stale_rows:
+        logger.warning(
+            "%d stored rows were computed on instance files that changed since; "
+            "they are dropped and computed again",
+            summary.stale_rows,
+        )
 
 
 def _reference(
@@ -435,6 +463,9 @@ def _find_instances(config: SolveConfig, summary: RunSummary) -> list[discovery.
             or windows[r.scenario][0] <= r.step <= windows[r.scenario][1]
         ]
         for r in found:
+            if r.step > discovery.MAX_STEP:
+                summary.invalid.append((str(r.path), f"step number {r.step} too large"))
+                continue
             if r.name in seen:
                 summary.invalid.append((str(r.path), f"duplicate instance name {r.name}"))
                 continue
@@ -500,8 +531,8 @@ def run_solve(config: SolveConfig) -> RunSummary:
     register_level(*config.extra_levels)
     started = time.perf_counter()
     summary = RunSummary(out=config.out)
-    levels = list(config.settings)
-    starts = list(config.starts)
+    levels = list(dict.fromkeys(config.settings))  # each given once
+    starts = list(dict.fromkeys(config.starts))
     solvers = resolve_solvers(config.solvers, summary)
     if not solvers:
         summary.nothing_to_run = True
@@ -510,6 +541,7 @@ def run_solve(config: SolveConfig) -> RunSummary:
     out: Path = config.out
     store = ResultsStore(out)
     record_run(out, "qpbench solve")
+    drop_stale_rows(refs, store, summary)
     to_open, chains = plan_chains(refs, solvers, levels, starts, store, summary)
     if config.cluster is not None:
         from qpbench.bench.distributed import solve_on_cluster
@@ -594,7 +626,7 @@ def open_instances(
     summary: RunSummary,
 ) -> Opened:
     """Read, validate and find the reference of each instance; invalid files are named."""
-    manifests: dict[Path, dict[str, str]] = {}
+    manifests: dict[Path, dict[str, str] | InstanceError] = {}
     found: list[tuple[_Instance, Any]] = []
     for r in refs:
         try:

@@ -33,6 +33,7 @@ import importlib
 import importlib.util
 import logging
 import multiprocessing as mp
+import os
 import signal
 import statistics
 import threading
@@ -249,7 +250,15 @@ def _child_main(conn: Connection, watchdog: Any, warm: bool = True) -> None:
     register_mpc_solvers()  # hpipm, qpoases, if casadi is installed
     if warm:
         warm_up()  # compile rnn/dnn now, inside the startup limit, not in a timed call
-    conn.send(("ready", list(qpsolvers.available_solvers)))
+    try:
+        conn.send(("ready", list(qpsolvers.available_solvers)))
+        _serve(conn, watchdog)
+    except (EOFError, BrokenPipeError, ConnectionResetError):  # the parent is gone
+        os._exit(1)
+
+
+def _serve(conn: Connection, watchdog: Any) -> None:
+    """The worker's task loop, until ``stop`` or the end of the pipe."""
     functions: dict[str, Callable[..., Any]] = {}  # resolved solve functions
     while True:
         try:
@@ -448,7 +457,10 @@ class Worker:
         self.ensure_started()
         assert self._conn is not None
         self._watchdog[0] = 0.0
-        self._conn.send((kind, payload))
+        try:
+            self._conn.send((kind, payload))
+        except OSError:  # BrokenPipeError, ConnectionResetError: the child is gone
+            raise self._died(what) from None
         fallback = time.monotonic() + STARTUP_TIMEOUT  # until the child arms the watchdog
         while True:
             tag, value = self._wait_message(fallback, what)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from qpbench.cli.common import positive_number, unique
 from qpbench.errors import EXIT_OK
 
 
@@ -29,7 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--shift",
-        type=float,
+        type=positive_number,
         default=SHIFT,
         metavar="S",
         help=f"shift of the shifted geometric mean, in s (default {SHIFT:g})",
@@ -42,10 +43,11 @@ def run(args: argparse.Namespace) -> int:
     """Write the report; print its path."""
     from qpbench.report import ReportConfig, build_report
 
+    results = tuple(unique("RESULTS", args.results, "qpbench report"))
     path = build_report(
         ReportConfig(
-            results=tuple(args.results),
-            out=args.out if args.out is not None else args.results[0] / "report",
+            results=results,
+            out=args.out if args.out is not None else results[0] / "report",
             shift=args.shift,
             figures=not args.no_figures,
         )

@@ -65,6 +65,8 @@ def parse_step_filter(every: int = 1, window: str | None = None) -> StepFilter:
             lo, hi = int(a), int(b)
         except ValueError:
             raise ValueError(f"--steps must look like 195-215, got {window!r}") from None
+        if lo < 0 or hi < lo:
+            raise ValueError(f"--steps A-B needs 0 <= A <= B, got {window!r}")
     if every < 1:
         raise ValueError(f"--every must be >= 1, got {every}")
 
@@ -146,11 +148,8 @@ def dump_scenario(
             f"dump: --stop {stop} s is shorter than one step (tau = {scenario.tau} s)"
         )
     folder = out / scenario.name
-    lock = FolderLock(folder, "qpbench dump")
-    try:
+    with FolderLock(out, "qpbench dump", shared=True), FolderLock(folder, "qpbench dump"):
         return _dump_locked(scenario, folder, solver, keep, progress, stop, n_steps, sparse)
-    finally:
-        lock.release()
 
 
 def _dump_locked(

@@ -7,13 +7,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from qpbench.fileio import write_atomic
+from qpbench.fileio import FolderLock, write_atomic
 from qpbench.report.answer import section_answer
 from qpbench.report.beyond import section_beyond
 from qpbench.report.formulations import section_formulations
 from qpbench.report.glance import section_glance
 from qpbench.report.header import section_header
-from qpbench.report.inputs import load_inputs
+from qpbench.report.inputs import Inputs, load_inputs
 from qpbench.report.levels import section_levels, section_no_reference
 from qpbench.report.mpc import section_mpc
 from qpbench.report.plots import FigureWriter, paper_figures, solver_figures
@@ -58,6 +58,13 @@ def write_report(
 ) -> Path:
     """Read ``dirs``, write ``out/report.md`` and ``out/figures/*.png``; return the report."""
     inputs = load_inputs(dirs)
+    with FolderLock(out, "qpbench report", shared=True):  # one command at a time into out
+        return _write_locked(inputs, dirs, out, shift, with_figures)
+
+
+def _write_locked(
+    inputs: Inputs, dirs: Sequence[Path], out: Path, shift: float, with_figures: bool
+) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     body: list[str] = [section_settings_rule()]
     if inputs.results is not None and len(inputs.results):
