@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
@@ -443,5 +442,7 @@ def test_beyond_killed_at_random_moments_resumes_without_duplicates(tmp_path: Pa
     proc = popen(*argv)
     _, err = finish(proc)
     assert proc.returncode == 0, err
-    df = pd.read_csv(out / "beyond" / "results.csv")
+    from qpbench.bench.beyond_results import read_results
+
+    df = read_results(out / "beyond")
     assert len(df) == 16 and not df.duplicated(["problem", "solver", "level"]).any()
