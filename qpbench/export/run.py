@@ -231,18 +231,22 @@ def _export_one(task: _Task, fmt: Format) -> dict[str, Any]:
     return {"source": ref.name, "sha256": digest, "scenario": ref.scenario, "k": ref.step}
 
 
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
 def _worker_init() -> None:
     """Pool worker: leave Ctrl-C to the parent; on terminate, clean up and exit.
 
     It dies with the parent (a ``kill -9`` of the export), quietly.
     """
-    die_with_parent(ignore_signals=False)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def _exit(signum: int, frame: object) -> None:
-        raise SystemExit(1)  # unwinds through the temporary-file cleanup
+        raise SystemExit(1)  # unwinds through the temporary-file cleanup (and quietly)
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _exit)
+    die_with_parent(ignore_signals=False)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # blocked by the parent
 
 
 def _pool_export(args: tuple[_Task, Format]) -> dict[str, Any]:
@@ -255,7 +259,14 @@ def _run_tasks(tasks: list[_Task], fmt: Format, jobs: int) -> Iterator[dict[str,
             yield _export_one(task, fmt)
         return
     context = multiprocessing.get_context("fork")
-    pool = context.Pool(jobs, initializer=_worker_init)
+    # the workers are forked with SIGINT and SIGTERM blocked, and unblock them once
+    # their own handlers are set: a signal before that stays pending, rather than
+    # raising the CLI's KeyboardInterrupt in a worker (here it waits for the unblock)
+    saved = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        pool = context.Pool(jobs, initializer=_worker_init)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, saved)
     try:
         yield from pool.imap(_pool_export, [(t, fmt) for t in tasks], chunksize=16)
         pool.close()
