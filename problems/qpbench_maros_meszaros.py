@@ -4,7 +4,7 @@ The 62 problems of ``problems/maros_meszaros_dense/`` (see its README: the
 dense subset of qpsolvers' maros_meszaros_qpbenchmark, n and constraints ≤
 1000), read by qpbench's one loader (:mod:`qpbench.instances.dense_sets`),
 with qpbench's tolerances and rnn/dnn settings (:class:`qpbench_rhc.QpbenchRhc`,
-``default`` judged at 1e-3) and the iteration caps of ``qpbench beyond``
+``default`` judged at 1e-3) and the iteration cap of dnn in ``qpbench beyond``
 (:data:`qpbench.bench.beyond.ITERATION_CAPS`). Run::
 
     mkdir -p results
@@ -61,7 +61,7 @@ class QpbenchMarosMeszaros(QpbenchRhc):
         super().define_tolerances(runtime)
 
     def define_solver_settings(self) -> None:
-        """qpbench_rhc's settings, plus the iteration caps of rnn and dnn."""
+        """qpbench_rhc's settings, plus the iteration cap of dnn."""
         super().define_solver_settings()
         for name in LEVEL_NAMES:
             for solver in NEURAL_SOLVERS:

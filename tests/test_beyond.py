@@ -203,7 +203,7 @@ def test_qpbenchmark_test_set_reads_the_subset() -> None:
     problems = {p.name: p for p in test_set}
     assert len(problems) == 62 and problems["QAFIRO"].P.shape == (32, 32)
     high = test_set.solver_settings["high_accuracy"]
-    assert high["rnn"]["eps_abs"] == 1e-9 and high["rnn"]["max_iter"] == 100_000
+    assert high["rnn"]["eps_abs"] == 1e-9 and "max_iter" not in high["rnn"]
     assert {"rnn", "dnn"} <= set(test_set.solvers)
 
 

@@ -11,6 +11,7 @@ import scipy.sparse as spa
 
 from qpbench.solvers import register_solvers, rnn_solve_problem
 from qpbench.solvers.reference import solve_reference
+from qpbench.solvers.rnn import DEFAULT_MAX_ITER, RNNSettings
 
 from .solver_fixtures import (
     degenerate_qp,
@@ -120,6 +121,15 @@ def test_sparse_input_and_limits() -> None:
     assert not short.found and short.extras["status"] == "max_iter"
     timed = rnn_solve_problem(dense, time_limit=10.0)
     assert timed.found
+
+
+def test_time_limit_binds_instead_of_the_default_cap() -> None:
+    assert RNNSettings.from_kwargs({}).max_iter == DEFAULT_MAX_ITER
+    timed = RNNSettings.from_kwargs({"time_limit": 1.0})
+    assert timed.max_iter is not None and timed.max_iter > 10**9
+    assert RNNSettings.from_kwargs({"time_limit": 1.0, "max_iter": 7}).max_iter == 7
+    realtime = RNNSettings.from_kwargs({"time_limit": 1.0, "mode": "realtime"})
+    assert realtime.max_iter == DEFAULT_MAX_ITER
 
 
 def test_infeasible() -> None:

@@ -12,9 +12,10 @@ warm-up call, as in qpbenchmark), in a worker process (:mod:`.worker`) with a
 wall-clock limit: a crash, a hang or an error is a recorded failure. Success:
 status ``solved`` and the primal residual, dual residual and duality gap
 (:mod:`qpbench.solvers.kkt`, qpsolvers' definitions) all ≤ the level's ε.
-The options are the table's at each level, plus :data:`ITERATION_CAPS` for rnn
-and dnn (their default caps are sized for the RHC loop; here the time limit
-binds instead, as for the solvers that have their own time limit). Rows go to
+The options are the table's at each level, plus :data:`ITERATION_CAPS` for dnn
+(its default cap is sized for the RHC loop; here the time limit binds instead,
+as for the solvers that have their own time limit; rnn's default has no cap
+when it is given a time limit). Rows go to
 ``OUT/beyond/results.csv`` (:mod:`.beyond_results`) as they finish; a rerun
 resumes. ``workers`` worker processes run side by side, one problem each at a
 time (each times its own solves: on a loaded machine they slow each other).
@@ -60,9 +61,8 @@ from qpbench.versions import record_run
 logger = logging.getLogger(__name__)
 
 DEFAULT_TIME_LIMIT = 10.0  # s per solve
-#: Iteration caps of the neural solvers here (their defaults are sized for the RHC loop).
+#: Iteration caps of the neural solvers here (dnn's default is sized for the RHC loop).
 ITERATION_CAPS: dict[str, dict[str, Any]] = {
-    "rnn": {"max_iter": 100_000},
     "dnn": {"max_iter": 10**8},
 }
 

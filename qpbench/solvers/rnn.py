@@ -180,6 +180,12 @@ _STATUS = {
     ST_DUAL_INFEASIBLE: "dual_infeasible",
 }
 _TIME_LIMIT = -1  # status code of a converged-mode solve cut by time_limit
+#: Iteration limit of a solve without a time limit (and of real-time mode):
+#: Newton steps, far more than the RHC QPs need (a few to 30).
+DEFAULT_MAX_ITER = 200
+#: Iteration limit of a converged-mode solve with a time limit and no
+#: ``max_iter``: effectively none, the time limit binds.
+_UNCAPPED = 2**62
 
 
 @dataclass
@@ -194,7 +200,9 @@ class RNNSettings:
     eps_rel : relative tolerance; the tolerance used is
         ``eps_abs + eps_rel·max(1, ‖q‖∞, ‖b‖∞, ‖h‖∞)``.
     max_iter : iteration limit (Newton steps in converged mode, per sub-interval
-        in real-time mode).
+        in real-time mode). None (default): :data:`DEFAULT_MAX_ITER` without a
+        time limit; with ``time_limit`` in converged mode, none (the time
+        limit binds, as for the solvers that have one).
     time_limit : wall-time limit in s (converged mode), None for none.
     gamma : γ of (14), 1/s.
     kappa : κ of the activation Υ.
@@ -227,7 +235,7 @@ class RNNSettings:
     mode: str = "converged"
     eps_abs: float = 1e-9
     eps_rel: float = 0.0
-    max_iter: int = 200
+    max_iter: int | None = None
     time_limit: float | None = None
     gamma: float = 100.0
     kappa: float = 3.0
@@ -263,6 +271,9 @@ class RNNSettings:
             )
         if not 0.0 < st.eta < 1.0:
             raise qpsolvers.ParamError(f"rnn: eta must be in (0, 1), got {st.eta}")
+        if st.max_iter is None:
+            timed = st.time_limit is not None and st.mode == "converged"
+            st.max_iter = _UNCAPPED if timed else DEFAULT_MAX_ITER
         return st
 
 
