@@ -3,7 +3,8 @@
 Per solver (rnn, dnn, then the peers in the settings table's order): the
 success rate at each settings level, the shifted geometric mean of runtime
 (shift :data:`SHIFT` = 10 s, a failure counted at its time limit, as
-qpbenchmark does) and its ratio to the best solver's, and the failures by
+qpbenchmark does, and with :data:`SHORT_SHIFT` = 1 ms, which does not hide
+factors between solves of a few ms) and its ratio to the best solver's, and the failures by
 status; plus a performance profile. Without results the section says how to
 produce them.
 """
@@ -36,6 +37,8 @@ logger = logging.getLogger(__name__)
 
 #: Shift of the shifted geometric mean here [s] (qpbenchmark's).
 SHIFT = 10.0
+#: The second shift [s], that of the RHC tables.
+SHORT_SHIFT = 1e-3
 #: Failure classes, in table order: ``inaccurate`` = said solved, a residual above ε.
 FAILURES = ("inaccurate", "not_solved", "invalid_solution", "timeout", "error", "crashed")
 COMMAND = "qpbench beyond --out RESULTS"
@@ -62,16 +65,19 @@ def effective_runtime(df: pd.DataFrame) -> pd.Series:
     return df["runtime"].where(df["success"], df["time_limit"]).fillna(df["time_limit"])
 
 
-def summary_table(df: pd.DataFrame, shift: float = SHIFT) -> pd.DataFrame:
-    """Solver × level: ``solved/problems (rate)`` and ``shgeom [s] (×best)``."""
+def summary_table(
+    df: pd.DataFrame, shift: float = SHIFT, short_shift: float | None = SHORT_SHIFT
+) -> pd.DataFrame:
+    """Solver × level: ``solved/problems (rate)``, ``shgeom [s] (×best)`` at each shift.
+
+    The second shgeom column (``short_shift``, None for none) follows the first.
+    """
     df = df.assign(effective=effective_runtime(df))
     levels = _levels(df)
     out = pd.DataFrame(index=pd.Index(_solver_order(df["solver"].unique()), name="solver"))
     for level in levels:
         rows = df[df["level"] == level]
         by = rows.groupby("solver")
-        means = by["effective"].apply(lambda v: shifted_geometric_mean(v.to_numpy(), shift))
-        best = means.min()
         solved, total = by["success"].sum(), by.size()
         out[f"`{level}` solved"] = [
             f"{int(solved[s])}/{int(total[s])} ({100 * solved[s] / total[s]:.0f}%)"
@@ -79,10 +85,15 @@ def summary_table(df: pd.DataFrame, shift: float = SHIFT) -> pd.DataFrame:
             else "—"
             for s in out.index
         ]
-        out[f"`{level}` shgeom [s] (×best)"] = [
-            f"{means[s]:.3g} (×{means[s] / best:.3g})" if s in means and best > 0 else "—"
-            for s in out.index
-        ]
+        for sh, label in ((shift, ""), (short_shift, f" {1e3 * (short_shift or 0):g} ms")):
+            if sh is None:
+                continue
+            means = by["effective"].apply(lambda v, sh=sh: shifted_geometric_mean(v.to_numpy(), sh))
+            best = means.min()
+            out[f"`{level}` shgeom{label} [s] (×best)"] = [
+                f"{means[s]:.3g} (×{means[s] / best:.3g})" if s in means and best > 0 else "—"
+                for s in out.index
+            ]
     return out
 
 
@@ -182,7 +193,9 @@ def section_beyond(
         f"with a wall-clock limit of {limits} s. Success: status `solved` and primal "
         "residual, dual residual and duality gap ≤ the level's ε. shgeom: shifted "
         f"geometric mean of runtime, shift {SHIFT:g} s, a failure counted at the time "
-        "limit (qpbenchmark's), and its ratio to the best solver at that level "
+        f"limit (qpbenchmark's), and with shift {SHORT_SHIFT * 1e3:g} ms (`shgeom "
+        f"{SHORT_SHIFT * 1e3:g} ms`: for solves of a few ms the 10 s shift hides factors "
+        "of 2-3), each with its ratio to the best solver at that level "
         '(`reports/README.md`, "Beyond RHC").\n',
     ]
     skipped = meta.get("skipped_solvers") or []

@@ -120,6 +120,12 @@ _NONMONOTONE = 10  # merits of the last steps the line search compares against
 # rows of a triangular solve at least this long use BLAS' dot product (faster
 # for long rows, slower than a plain loop for short ones)
 _DOT_MIN = 128
+# the L⁻¹ rows of at least _BLOCK_MIN new rows are computed together by a blocked
+# forward substitution (blocks of _BLOCK_ROWS rows, a matrix product between
+# blocks, the right-hand sides contiguous): several times faster than one row
+# at a time, whose inner products run serially
+_BLOCK_MIN = 4
+_BLOCK_ROWS = 24
 _REG_RETRY = 3  # Newton steps between plain factorization attempts of a singular Schur complement
 # proximal loop (FBstab's defaults: delta = 0.2, inner tolerance in [1e-12, 1e-2])
 _INNER_DECREASE = 0.2
@@ -433,7 +439,7 @@ def _fwd_many(L: np.ndarray, R: np.ndarray) -> np.ndarray:
     n = L.shape[0]
     k = R.shape[1]
     Y = np.empty_like(R)
-    bs = 48
+    bs = _BLOCK_ROWS
     for b0 in range(0, n, bs):
         b1 = min(n, b0 + bs)
         T = R[b0:b1].copy()
@@ -545,7 +551,7 @@ def _add_rows(A: np.ndarray, G: np.ndarray, rows: np.ndarray, k: int, cache: tup
     if nn == 0:
         return
     if nv > 0:
-        if n < 128 or nv < 4:
+        if nv < _BLOCK_MIN:
             for t in range(nv):
                 i = need[t]
                 _fwd(L, _row(A, G, i), V[i])
@@ -973,8 +979,15 @@ def _newton_loop(
     dir_out: np.ndarray,
     cache: tuple,
     unscale: tuple,
+    lazy: int = 0,
 ) -> int:
     """Damped semismooth Newton on ``e_σ(y; ȳ) = t`` from ``y`` (updated in place).
+
+    With ``lazy`` > 0 the Cholesky factor of ``P`` (σ = 0) is made only when
+    the first step is needed (a state that already meets the tolerance costs
+    one residual evaluation), with :func:`_start_call` (``resumed`` iff
+    ``lazy == 2``) after it; a singular ``P`` then ends the loop as
+    ``ST_STALLED``, with the regularization in ``info[INFO_REG_P]``.
 
     ``tols = (tol_e, eps_p, eps_d, eps_g, use_spec, inner_tol, strict)``.
     Returns ``ST_CONVERGED`` when ``‖e_σ - t‖∞ ≤ tol_e`` (``use_spec``
@@ -1077,6 +1090,14 @@ def _newton_loop(
             for t in range(_NONMONOTONE):
                 info[INFO_HIST + t] = hist[t]
             break
+        if lazy > 0:
+            P, _q, A, _b, G, _h = qp
+            info[INFO_REG_P] = _factor_p(P, 0.0, cache)
+            if info[INFO_REG_P] != 0.0:
+                status = ST_STALLED
+                break
+            _start_call(A, G, cache, lazy == 2)
+            lazy = 0
         info[INFO_ITERS] += 1
 
         _jac_diag(res[3], mu, eta, sigma, ds, dm)
@@ -1248,17 +1269,16 @@ def rnn_prox(
     zeros = (np.zeros(n), np.zeros(me), np.zeros(mi))
     resumed = info[INFO_ITERS] > 0.0  # a later call of one solve (info carried over)
     if info[INFO_PHASE] == 0.0:
-        reg_p = _factor_p(P, 0.0, cache)
-        info[INFO_REG_P] = reg_p
-        if reg_p == 0.0:
-            _start_call(A, G, cache, resumed)
-            tols = (0.0, eps_p, eps_d, eps_g, True, 0.0, True)
-            budget = min(max_iter, PHASE1_ITERS)
-            status = _newton_loop(
-                qp, y, y, 0.0, 0.0, zeros, live, eta, tols, budget, info, dir_out, cache, unscale
-            )
-            if status == ST_CONVERGED or (status == ST_MAX_ITER and budget == max_iter):
-                return
+        # P is factored by the loop when its first step is needed: a state
+        # that already meets the tolerance costs one residual evaluation
+        tols = (0.0, eps_p, eps_d, eps_g, True, 0.0, True)
+        budget = min(max_iter, PHASE1_ITERS)
+        status = _newton_loop(
+            qp, y, y, 0.0, 0.0, zeros, live, eta, tols, budget, info, dir_out, cache, unscale,
+            2 if resumed else 1,
+        )  # fmt: skip
+        if status == ST_CONVERGED or (status == ST_MAX_ITER and budget == max_iter):
+            return
         info[INFO_PHASE] = 1.0
         info[INFO_RESUME] = 0.0  # phase 1's loop is not resumed by phase 2
         info[INFO_SUB_START] = info[INFO_ITERS]

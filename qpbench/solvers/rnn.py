@@ -142,12 +142,12 @@ _CACHE_SIZE = 8
 _CACHE: dict[tuple[int, int, int], tuple[np.ndarray, ...]] = {}
 
 
-def _factor_cache(qp: DenseQP, reuse: bool) -> tuple[np.ndarray, ...]:
+def _factor_cache(qp: DenseQP) -> tuple[np.ndarray, ...]:
     """The kernel's factor cache for the problem's sizes (a small LRU).
 
     Within one call the factors are always reused across Newton iterations.
-    Across calls only with ``reuse``: otherwise every entry is marked invalid
-    first, so that a call is as stateless as any other solver's.
+    Across calls only with ``reuse``: otherwise :func:`solve_dense` marks every
+    entry invalid first, so that a call is as stateless as any other solver's.
 
     The kernel validates every cached factor against a bitwise copy of the
     data it came from, so sharing one cache between problems of the same size
@@ -160,8 +160,6 @@ def _factor_cache(qp: DenseQP, reuse: bool) -> tuple[np.ndarray, ...]:
         cache = new_cache(*key)
         if len(_CACHE) >= _CACHE_SIZE:
             del _CACHE[next(iter(_CACHE))]
-    elif not reuse:
-        invalidate_cache(cache)
     _CACHE[key] = cache
     return cache
 
@@ -277,6 +275,31 @@ class RNNSettings:
         return st
 
 
+_WARM_KEYS = ("init_y", "init_z", "init_z_box")
+_SETTINGS_CACHE: dict[tuple, RNNSettings] = {}
+
+
+def check_settings(kwargs: dict[str, Any]) -> tuple[RNNSettings, tuple[Any, Any, Any]]:
+    """Checked settings without their warm-start arrays, and those arrays.
+
+    The settings of a call are checked once per distinct set of (hashable)
+    values and shared between the calls that pass the same ones; the returned
+    object must not be modified.
+    """
+    warm = (kwargs.get("init_y"), kwargs.get("init_z"), kwargs.get("init_z_box"))
+    rest = {k: v for k, v in kwargs.items() if k not in _WARM_KEYS}
+    try:
+        key = tuple(sorted(rest.items()))
+        st = _SETTINGS_CACHE.get(key)
+    except TypeError:  # an unhashable value: checked at every call
+        return RNNSettings.from_kwargs(rest), warm
+    if st is None:
+        st = RNNSettings.from_kwargs(rest)
+        if len(_SETTINGS_CACHE) < 256:
+            _SETTINGS_CACHE[key] = st
+    return st, warm
+
+
 def flow_target(e0: np.ndarray, t: float, gamma: float, kappa: float) -> np.ndarray:
     """Exact solution of ``ė = -γ(exp(κe) - exp(-κe))`` after pseudo-time ``t``.
 
@@ -311,17 +334,26 @@ def error_function(
     return np.concatenate([e1, e2, e3])
 
 
+def _start_vector(v: Any, size: int) -> np.ndarray:
+    """A new float64 vector of ``size`` entries from ``v`` (zeros for None)."""
+    if v is None or size == 0:
+        return np.zeros(size)
+    out = np.array(v, dtype=np.float64).reshape(-1)
+    if out.shape[0] != size:
+        raise qpsolvers.ParamError(f"rnn: initial values of shape {np.shape(v)}, need ({size},)")
+    return out
+
+
 def _initial_state(
-    qp: DenseQP, initvals: np.ndarray | None, st: RNNSettings
+    qp: DenseQP, initvals: Any, warm: tuple[Any, Any, Any]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    n, me = qp.n, qp.b.shape[0]
-    x = np.zeros(n)
-    if initvals is not None:
-        x[:] = np.asarray(initvals, dtype=np.float64).reshape(-1)
-    lam = np.zeros(me)
-    if st.init_y is not None and me > 0:
-        lam[:] = np.asarray(st.init_y, dtype=np.float64).reshape(-1)
-    mu = join_duals(qp, st.init_z, st.init_z_box)
+    """``(x, λ, μ)`` to start from (new arrays; non-finite entries set to zero).
+
+    ``warm = (init_y, init_z, init_z_box)`` in qpsolvers' conventions.
+    """
+    x = _start_vector(initvals, qp.n)
+    lam = _start_vector(warm[0], qp.b.shape[0])
+    mu = join_duals(qp, warm[1], warm[2])
     zero_nonfinite(x, lam, mu)
     return x, lam, mu
 
@@ -341,7 +373,12 @@ def _qp_tuple(qp: DenseQP) -> tuple[np.ndarray, ...]:
 
 
 def _run_converged(
-    qp: DenseQP, x: np.ndarray, lam: np.ndarray, mu: np.ndarray, st: RNNSettings
+    qp: DenseQP,
+    x: np.ndarray,
+    lam: np.ndarray,
+    mu: np.ndarray,
+    st: RNNSettings,
+    cache: tuple[np.ndarray, ...],
 ) -> tuple[np.ndarray, np.ndarray]:
     n, me, mi = qp.n, qp.b.shape[0], qp.h.shape[0]
     info = np.zeros(INFO_SIZE)
@@ -358,7 +395,6 @@ def _run_converged(
     else:
         work = qp
         unscale = _unit_scale(n, me, mi)
-    cache = _factor_cache(work, st.reuse_factors)
     data = _qp_tuple(work)
     y = (x, lam, mu)
     ybar = (x.copy(), lam.copy(), mu.copy())
@@ -418,7 +454,12 @@ def _unit_scale(n: int, me: int, mi: int) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 def _run_realtime(
-    qp: DenseQP, x: np.ndarray, lam: np.ndarray, mu: np.ndarray, st: RNNSettings
+    qp: DenseQP,
+    x: np.ndarray,
+    lam: np.ndarray,
+    mu: np.ndarray,
+    st: RNNSettings,
+    cache: tuple[np.ndarray, ...],
 ) -> tuple[np.ndarray, np.ndarray, float, int]:
     n, me = qp.n, qp.b.shape[0]
     mi = qp.h.shape[0]
@@ -430,7 +471,6 @@ def _run_realtime(
     iters = 0
     substeps = 0
     status = ST_CONVERGED
-    cache = _factor_cache(qp, st.reuse_factors)
     while t < st.window * (1.0 - 1e-12):
         dt = min(dt, st.window - t)
         e0 = error_function(qp, x, lam, mu, st.eta)
@@ -476,13 +516,18 @@ _SINGLE_THREAD_NM = 16_384
 
 
 def _run(
-    qp: DenseQP, x: np.ndarray, lam: np.ndarray, mu: np.ndarray, st: RNNSettings
+    qp: DenseQP,
+    x: np.ndarray,
+    lam: np.ndarray,
+    mu: np.ndarray,
+    st: RNNSettings,
+    cache: tuple[np.ndarray, ...],
 ) -> tuple[np.ndarray, np.ndarray, float, int]:
     """Either mode: ``(info, direction, pseudo_time [s], substeps)``."""
     if st.mode == "converged":
-        info, direction = _run_converged(qp, x, lam, mu, st)
+        info, direction = _run_converged(qp, x, lam, mu, st, cache)
         return info, direction, info[INFO_ALPHA_SUM] / (2.0 * st.kappa * st.gamma), 0
-    return _run_realtime(qp, x, lam, mu, st)
+    return _run_realtime(qp, x, lam, mu, st, cache)
 
 
 def rnn_solve_problem(
@@ -522,16 +567,55 @@ def rnn_solve_problem(
         ``realtime`` (real-time window integrated accurately).
     """
     t_start = time.perf_counter()
-    st = RNNSettings.from_kwargs(settings)
+    st, warm = check_settings(settings)
     qp = to_dense(problem)
-    x, lam, mu = _initial_state(qp, initvals, st)
+    cache = _factor_cache(qp)
+    return solve_dense(problem, qp, initvals, warm, st, cache, t_start, verbose)
+
+
+def solve_dense(
+    problem: qpsolvers.Problem,
+    qp: DenseQP,
+    initvals: Any,
+    warm: tuple[Any, Any, Any],
+    st: RNNSettings,
+    cache: tuple[np.ndarray, ...],
+    t_start: float,
+    verbose: bool = False,
+) -> qpsolvers.Solution:
+    """The solve of :func:`rnn_solve_problem` once its inputs are checked.
+
+    For callers that keep the checked parts across calls (a session).
+
+    Parameters
+    ----------
+    problem :
+        The problem the solution is for.
+    qp :
+        Its dense form (:func:`to_dense`).
+    initvals, warm :
+        Initial ``x`` and ``(init_y, init_z, init_z_box)`` (None: zero).
+    st :
+        Checked settings (their ``init_*`` fields are not read).
+    cache :
+        A factor cache of the problem's sizes (:func:`._rnn_kernel.new_cache`);
+        with ``st.reuse_factors`` False it is invalidated first.
+    t_start :
+        ``time.perf_counter()`` at the start of the call [s] (for
+        ``build_time``).
+    verbose :
+        Log a one-line summary at INFO level.
+    """
+    if not st.reuse_factors:
+        invalidate_cache(cache)
+    x, lam, mu = _initial_state(qp, initvals, warm)
     t_build = time.perf_counter()
     m = qp.b.shape[0] + qp.h.shape[0]
     if qp.n >= _SINGLE_THREAD_N or qp.n * m >= _SINGLE_THREAD_NM:
         with single_threaded_blas():
-            info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st)
+            info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st, cache)
     else:
-        info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st)
+        info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st, cache)
     code = int(info[INFO_STATUS])
     status = "time_limit" if code == _TIME_LIMIT else _STATUS[code]
     converged_mode = st.mode == "converged"
@@ -587,3 +671,37 @@ def rnn_solve_problem(
     if verbose:
         logger.info("rnn: %s", sol.extras)
     return sol
+
+
+class RNNWorkspace:
+    """Checked settings and a factor cache kept from one solve to the next.
+
+    What a session holds: :meth:`solve` skips the settings check and the
+    shared cache's lookup of :func:`rnn_solve_problem`, and its factors are
+    this workspace's own (used across calls only with ``reuse_factors``).
+
+    Parameters
+    ----------
+    settings :
+        Keyword settings of :func:`rnn_solve_problem` (``init_*`` ignored).
+    """
+
+    def __init__(self, settings: dict[str, Any]) -> None:
+        self.settings, _ = check_settings(settings)
+        self._cache: tuple[np.ndarray, ...] | None = None
+        self._sizes = (0, 0, 0)
+
+    def solve(
+        self,
+        problem: qpsolvers.Problem,
+        initvals: np.ndarray | None = None,
+        warm: tuple[Any, Any, Any] = (None, None, None),
+    ) -> qpsolvers.Solution:
+        """Solve ``problem`` from ``initvals`` and ``warm = (init_y, init_z, init_z_box)``."""
+        t_start = time.perf_counter()
+        qp = to_dense(problem)
+        sizes = (qp.n, qp.b.shape[0], qp.h.shape[0])
+        if self._cache is None or sizes != self._sizes:
+            self._cache = new_cache(*sizes)
+            self._sizes = sizes
+        return solve_dense(problem, qp, initvals, warm, self.settings, self._cache, t_start)
