@@ -9,17 +9,25 @@ solvers of the benchmark (DAQP, PIQP, quadprog), the RNN therefore runs on one
 thread: :func:`single_threaded_blas` sets OpenBLAS' thread-local thread count
 (``openblas_set_num_threads_local``, OpenBLAS ≥ 0.3.27) of the calling thread
 to 1 and restores it afterwards. Without such an OpenBLAS loaded it does
-nothing.
+nothing, and in a process whose OpenBLAS was loaded with
+``OPENBLAS_NUM_THREADS=1`` (the default ``import qpbench`` sets) and found at
+one thread on first use, it does nothing either: its ctypes calls would cost
+a few microseconds per solve for no change (a thread count raised later, e.g.
+by threadpoolctl, is then not lowered).
 """
 
 from __future__ import annotations
 
 import ctypes
 import logging
+import os
 
 logger = logging.getLogger(__name__)
 
 _SETTERS: list | None = None
+#: The environment asked for one thread at start-up (BLAS reads it once, on load).
+_ENV_SINGLE = os.environ.get("OPENBLAS_NUM_THREADS") == "1"
+_SINGLE: bool | None = None  # every OpenBLAS found at one thread on first use
 
 
 def _find_setters() -> list:
@@ -63,8 +71,16 @@ class single_threaded_blas:  # noqa: N801 (used like a function, as a context ma
     __slots__ = ("_old",)
 
     def __enter__(self) -> None:
+        global _SINGLE
+        if _SINGLE:
+            self._old = None
+            return
         self._old = [fn(1) for fn in _setters()]
+        if _SINGLE is None:
+            _SINGLE = _ENV_SINGLE and all(k == 1 for k in self._old)
 
     def __exit__(self, *exc: object) -> None:
+        if self._old is None:
+            return
         for fn, k in zip(_setters(), self._old, strict=True):
             fn(k)

@@ -120,12 +120,13 @@ _NONMONOTONE = 10  # merits of the last steps the line search compares against
 # rows of a triangular solve at least this long use BLAS' dot product (faster
 # for long rows, slower than a plain loop for short ones)
 _DOT_MIN = 128
-# the L⁻¹ rows of at least _BLOCK_MIN new rows are computed together by a blocked
-# forward substitution (blocks of _BLOCK_ROWS rows, a matrix product between
-# blocks, the right-hand sides contiguous): several times faster than one row
-# at a time, whose inner products run serially
-_BLOCK_MIN = 4
-_BLOCK_ROWS = 24
+# the L⁻¹ rows of the rows entering a Schur complement are computed together,
+# the right-hand sides contiguous: below _BLOCK_N variables by a column-wise
+# forward substitution whose every column takes the operations of _fwd in the
+# same order (bitwise the same rows, however many are computed at once; several
+# times faster than one row at a time, whose inner products run serially), from
+# _BLOCK_N on by a blocked one (blocks of 48 rows, matrix products between them)
+_BLOCK_N = 128
 _REG_RETRY = 3  # Newton steps between plain factorization attempts of a singular Schur complement
 # proximal loop (FBstab's defaults: delta = 0.2, inner tolerance in [1e-12, 1e-2])
 _INNER_DECREASE = 0.2
@@ -430,6 +431,29 @@ def _bwd_lower(L: np.ndarray, r: np.ndarray) -> None:
 
 
 @njit(cache=True)
+def _fwd_columns(L: np.ndarray, R: np.ndarray) -> None:
+    """Solve ``L Y = R`` in place (``R`` becomes ``Y``), column by column.
+
+    Each column gets the operations of :func:`_fwd` (for rows shorter than
+    ``_DOT_MIN``) in the same order, so its result is bitwise that of
+    :func:`_fwd` on it alone; the loop over the columns is the inner one
+    (contiguous, vectorized).
+    """
+    n = L.shape[0]
+    k = R.shape[1]
+    for i in range(n):
+        Ri = R[i]
+        for j in range(i):
+            c = L[i, j]
+            Rj = R[j]
+            for t in range(k):
+                Ri[t] -= c * Rj[t]
+        d = L[i, i]
+        for t in range(k):
+            Ri[t] = Ri[t] / d
+
+
+@njit(cache=True)
 def _fwd_many(L: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Solve ``L Y = R`` for a block of right-hand sides (columns of R).
 
@@ -439,7 +463,7 @@ def _fwd_many(L: np.ndarray, R: np.ndarray) -> np.ndarray:
     n = L.shape[0]
     k = R.shape[1]
     Y = np.empty_like(R)
-    bs = _BLOCK_ROWS
+    bs = 48
     for b0 in range(0, n, bs):
         b1 = min(n, b0 + bs)
         T = R[b0:b1].copy()
@@ -551,7 +575,14 @@ def _add_rows(A: np.ndarray, G: np.ndarray, rows: np.ndarray, k: int, cache: tup
     if nn == 0:
         return
     if nv > 0:
-        if nv < _BLOCK_MIN:
+        if n < _BLOCK_N:
+            R = np.empty((n, nv))
+            for t in range(nv):
+                R[:, t] = _row(A, G, need[t])
+            _fwd_columns(L, R)
+            for t in range(nv):
+                V[need[t]] = R[:, t]
+        elif nv < 4:
             for t in range(nv):
                 i = need[t]
                 _fwd(L, _row(A, G, i), V[i])

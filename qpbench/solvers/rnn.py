@@ -121,6 +121,7 @@ from ._rnn_kernel import (
     INFO_REG_S,
     INFO_SIZE,
     INFO_STATUS,
+    PHASE1_ITERS,
     ST_CONVERGED,
     ST_DUAL_INFEASIBLE,
     ST_MAX_ITER,
@@ -407,7 +408,7 @@ def _run_converged(
     else:
         start = time.perf_counter()
         deadline = start + st.time_limit
-        chunk = 5
+        chunk = _first_chunk(qp, st.time_limit)
         while True:
             # resumed where it stopped (the kernel carries its whole state
             # over), so the iterates do not depend on the chunks (up to BLAS
@@ -434,6 +435,23 @@ def _run_converged(
         direction[n + me :] *= e_g
         info[INFO_OBJ] /= c
     return info, direction
+
+
+#: Pessimistic arithmetic rate for the first chunk of a timed solve [flop/s].
+_FLOP_RATE = 2e8
+
+
+def _first_chunk(qp: DenseQP, time_limit: float) -> int:
+    """Newton steps of a timed solve's first kernel call (5 to 50).
+
+    As many as take at most a tenth of ``time_limit`` at a pessimistic rate
+    (a Cholesky factor of ``P`` and a Schur complement of every row, per
+    step): the RHC QPs then finish in one call, a large problem still checks
+    its time every few steps.
+    """
+    n, m = qp.n, qp.b.shape[0] + qp.h.shape[0]
+    flops = n**3 / 3.0 + n * n * m + n * m * min(m, n) + 1.0
+    return int(min(max(0.1 * time_limit * _FLOP_RATE / flops, 5), PHASE1_ITERS))
 
 
 _UNIT: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray, float]] = {}
