@@ -14,8 +14,11 @@ shared):
 - a 0-iteration call at experiment size (``rnn_solve_problem`` started at the
   solution of step 5100), in floors;
 - the hot chain: steps 5000-5199 back to back in one RNN session at ``high``,
-  each warm-started from the previous step (``reuse_factors``), median and
-  p99 in floors and ms, and the worst ``x`` error against the reference;
+  each warm-started from the previous step (``reuse_factors``), each step's
+  median over ``--passes`` passes; median and p99 in floors and ms over the
+  steps after the first (which has no previous step: a cold start), the
+  number of steps over 0.5 ms, and the worst ``x`` error against the
+  reference (every step);
 - the small MPC set (:mod:`small_mpc`, 16-400 variables) at 1e-6: solved
   count and shifted geometric mean (1 ms shift) of every solver, each problem
   timed as the median of ``--passes`` cold calls after one warm-up call of
@@ -201,11 +204,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     steps, worst = hot_chain(window, args.passes)
     floor = statistics.median([floor, floor_time(mid)])
-    med, p99 = float(np.median(steps)), float(np.percentile(steps, 99))
+    warm = steps[1:]
+    med, p99 = float(np.median(warm)), float(np.percentile(warm, 99))
     print(
-        f"hot chain {window.steps[0]}-{window.steps[-1]} at high, {args.passes} passes: "
+        f"hot chain {window.steps[1]}-{window.steps[-1]} at high (after a cold "
+        f"{window.steps[0]}: {steps[0] * 1e3:.2f} ms), {args.passes} passes: "
         f"median {med * 1e3:.3f} ms = {med / floor:.2f} floors (target <= 2.5), "
-        f"p99 {p99 * 1e3:.3f} ms (target < 0.5), worst x error {worst:.1e} (<= 1e-9)"
+        f"p99 {p99 * 1e3:.3f} ms (target < 0.5), {int(np.sum(warm > 5e-4))}/{warm.size} "
+        f"steps over 0.5 ms, worst x error {worst:.1e} (target <= 1e-9)"
     )
     print(f"floor again: {floor_time(mid) * 1e6:.1f} us")
     table = small_mpc(args.passes)
