@@ -11,7 +11,7 @@ import scipy.sparse as spa
 
 from qpbench.solvers import register_solvers, rnn_solve_problem
 from qpbench.solvers.reference import solve_reference
-from qpbench.solvers.rnn import DEFAULT_MAX_ITER, RNNSettings
+from qpbench.solvers.rnn import DEFAULT_MAX_ITER, RNNSettings, RNNWorkspace, check_settings
 
 from .solver_fixtures import (
     degenerate_qp,
@@ -283,3 +283,23 @@ def test_factor_cache_never_stale(box: bool) -> None:
     solve(pb)
     pb.P[0, 1] = pb.P[1, 0] = -0.0
     _same_solution(solve(pb), _fresh(pb))
+
+
+def test_workspace_matches_plain_calls_across_sizes() -> None:
+    """A workspace (a session's) gives the plain call's result, also when the sizes change."""
+    workspace = RNNWorkspace({"eps_abs": 1e-9, "reuse_factors": True})
+    for problem in (random_qp(12, 2, 15, seed=1), random_qp(12, 2, 15, seed=2),
+                    random_qp(8, 1, 9, box=False, seed=3)):  # fmt: skip
+        plain = rnn_solve_problem(problem, eps_abs=1e-9)
+        kept = workspace.solve(problem)
+        assert kept.found and kept.extras["iterations"] == plain.extras["iterations"]
+        np.testing.assert_array_equal(kept.x, plain.x)
+        again = workspace.solve(problem, kept.x, (kept.y, kept.z, kept.z_box))
+        assert again.found and again.extras["iterations"] == 0
+
+
+def test_checked_settings_are_shared_and_warm_arrays_kept_apart() -> None:
+    z = np.ones(3)
+    st, warm = check_settings({"eps_abs": 1e-6, "init_z": z})
+    assert warm[1] is z and warm[0] is None and st.eps_abs == 1e-6
+    assert check_settings({"eps_abs": 1e-6})[0] is st
