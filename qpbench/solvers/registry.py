@@ -112,9 +112,13 @@ def warm_up() -> float:
         lb=np.array([-1.0, -1.0]),
         ub=np.array([1.0, 1.0]),
     )
+    # and without boxes or equalities: the dense solvers' fast input path, whose
+    # kernels would otherwise load on the first such solve (a few ms)
+    plain = qpsolvers.Problem(P=problem.P, q=problem.q, G=problem.G, h=problem.h)
     for func in SOLVERS.values():
         for settings in ({}, {"mode": "realtime"}, {"time_limit": 10.0}):
             func(problem, **settings)
+            func(plain, **settings)
     seconds = time.perf_counter() - start
     logger.debug("rnn/dnn warm-up took %.1f s", seconds)
     return seconds
