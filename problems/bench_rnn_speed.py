@@ -47,7 +47,7 @@ import numpy as np
 import qpsolvers
 from small_mpc import small_mpc_set
 
-from qpbench.bench.sessions import load_window
+from qpbench.bench.hot_vs_cold import load_window
 from qpbench.report.stats import shifted_geometric_mean
 from qpbench.sessions import WarmStarter, open_session
 from qpbench.sessions.warm_start import DEFAULT_WARM_MODE

@@ -18,8 +18,8 @@ daemonic worker (``dask worker`` without ``DASK_DISTRIBUTED__WORKER__DAEMON=Fals
 clears that flag itself (:func:`allow_children`).
 
 Only the client writes results: tasks return rows, and the caller appends them
-to its journal as the futures complete (:func:`run_tasks`). Paths in tasks are
-used as they are on the client, so the dump directories (and, for a sweep, the
+to its journal as the futures complete (:class:`TaskQueue`, :func:`map_tasks`).
+Paths in tasks are used as they are on the client, so the dump directories (and, for a sweep, the
 scenario folders) must be visible at the same path on every worker (a shared
 file system, or the same checkout on every machine).
 
@@ -81,9 +81,24 @@ def resolve(cluster: str | None, workers: int | None) -> str | None:
     """
     if cluster is None:
         return LOCAL if workers is not None and workers > 1 else None
-    if cluster == LOCAL or "://" in cluster:
+    if cluster == LOCAL:
         return cluster
-    raise ClusterError(f"--cluster must be 'local' or tcp://HOST:PORT, got {cluster!r}")
+    scheme, sep, rest = cluster.partition("://")
+    if not sep:
+        raise ClusterError(f"--cluster must be 'local' or tcp://HOST:PORT, got {cluster!r}")
+    if scheme not in SCHEMES:
+        raise ClusterError(
+            f"--cluster {cluster!r}: unknown address scheme {scheme!r} "
+            f"(known: {', '.join(SCHEMES)}; e.g. tcp://HOST:PORT)"
+        )
+    host, colon, port = rest.rpartition(":") if ":" in rest else (rest, "", "")
+    if not host or (colon and not (port.isdigit() and 0 < int(port) < 65536)):
+        raise ClusterError(f"--cluster {cluster!r}: expected {scheme}://HOST:PORT")
+    return cluster
+
+
+#: The address schemes of a Dask scheduler that ``--cluster`` takes.
+SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
 
 
 @dataclass

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import subprocess
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from qpbench import report
 from qpbench.bench import runner
@@ -91,6 +93,15 @@ class Plan:
     #: The hot and paced rows also limit each call to this many deadlines τ (a step
     #: 20 τ late has failed the loop; the experiment's τ = 1 ms gives 20 ms).
     hot_time_limit_taus: float | None = None
+    #: Timed processes at once (capped at the host's cores) in the closed-loop and
+    #: beyond stages, when no cluster is given: each run is one process, so two
+    #: side by side halve those stages on 2 cores. The solve stage's chains run one
+    #: at a time (its parent builds the rows on the other core). The noise floor of
+    #: each stage records how many ran side by side.
+    side_by_side: int = 1
+    #: Held-out steps of the ``tuned`` hot rows (the committed settings file of
+    #: ``qpbench tune``, chosen on other steps), beside the ``high`` hot rows there.
+    tuned_windows: tuple[tuple[str, int, int], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -153,6 +164,8 @@ FULL = Plan(
     beyond=BEYOND_CHEAP,
     paced_windows=(("experiment", 5000, 5099),),
     hot_time_limit_taus=20.0,
+    side_by_side=2,
+    tuned_windows=(("experiment", 5000, 5199), ("fig8", 195, 394)),
 )
 
 QUICK = Plan(
@@ -170,6 +183,12 @@ QUICK = Plan(
     loop_stop=2.5,
     loop_time_limit=300.0,
 )
+
+
+def default_out(quick: bool) -> Path:
+    """``qpbench all``'s results directory: ``results/`` (untracked), ``results/quick``
+    with ``--quick``, so that a first look never mixes into a full run's results."""
+    return Path("results") / "quick" if quick else Path("results")
 
 
 def _dump_is_current(folder: Path, plan: DumpPlan) -> bool:
@@ -198,7 +217,7 @@ class AllConfig:
     out
         Results directory (dumps go to ``out/dumps``).
     report_dir
-        Report directory.
+        Report directory (``reports/`` holds the committed example report).
     progress
         Show progress bars.
     say
@@ -215,7 +234,7 @@ class AllConfig:
 
     plan: Plan
     out: Path = Path("results")
-    report_dir: Path = Path("reports")
+    report_dir: Path = Path("results") / "report"
     progress: bool = True
     say: Say = _quiet
     cluster: str | None = None
@@ -269,6 +288,32 @@ def _compile_in_background() -> subprocess.Popen:
     )
 
 
+def _run_tuned(plan: Plan, folders: list[Path], common: dict[str, Any]) -> runner.RunSummary | None:
+    """Hot rows of the committed ``tuned`` level on the held-out windows (None: no file)."""
+    from qpbench.solvers.settings_file import DEFAULT_TUNED_FILE, read_settings_file
+
+    if not DEFAULT_TUNED_FILE.is_file():
+        logger.info("no %s: no tuned rows", DEFAULT_TUNED_FILE)
+        return None
+    level = read_settings_file(DEFAULT_TUNED_FILE)
+    names = {name for name, _, _ in plan.tuned_windows}
+    solvers = tuple(s for s in common["solvers"] if level.solver_options.get(s))
+    dirs = tuple(f for f in folders if f.name in names)
+    if not dirs or not solvers:
+        return None
+    return runner.run_solve(
+        runner.SolveConfig(
+            **{**common, "dirs": dirs, "formulations": ("condensed",), "solvers": solvers},
+            starts=("hot",),
+            repeats=1,
+            settings=(level.name,),
+            windows=plan.tuned_windows,
+            time_limit_taus=plan.hot_time_limit_taus,
+            extra_levels=(level,),
+        )
+    )
+
+
 def run_all(config: AllConfig) -> int:
     """Run every stage; return the exit status (0, or the first stage's failure)."""
     if config.out.exists() and not config.out.is_dir():
@@ -290,32 +335,39 @@ def run_all(config: AllConfig) -> int:
 
     start = time.perf_counter()
     say("[1/4] dumping instances")
+    solvers = tuple(SOLVERS)  # those not installed (the mpc extra) are skipped, with a note
     try:
         folders = run_dumps(plan, out / "dumps", progress, say)
         timings["dump"] = time.perf_counter() - start
+        common = {
+            "dirs": tuple(folders),
+            "out": out,
+            "solvers": solvers,
+            "formulations": FORMULATIONS,
+            "time_limit": plan.time_limit,
+            "progress": progress,
+            "cluster": config.cluster,
+            "workers": config.workers,
+        }
+        # untimed, so beside the compile: the reference of every instance (cached
+        # for the solve stage, which then times from its first row)
+        opened = runner.precompute_references(runner.SolveConfig(**common))
+        timings["references"] = time.perf_counter() - start - timings["dump"]
+        say(f"  references of {opened} instances ready")
         compiling.wait()
     finally:
         if compiling.poll() is None:
             compiling.kill()
     compiled = time.perf_counter() - start
     loaded = warm_up()  # from the cache now (about 1 s); compiles here if that failed
-    # only what the compile added past the dumps, so that the stage times add up
-    timings["compile after the dumps"] = time.perf_counter() - start - timings["dump"]
+    # only what the compile added past the dumps and references, so that the stage
+    # times add up
+    past = compiled - timings["dump"] - timings["references"]
+    timings["compile after those"] = max(past, 0.0) + loaded
     say(f"  neural solvers ready ({compiled:.0f} s beside the dumps, {loaded:.0f} s load)")
 
     start = time.perf_counter()
     say("[2/4] solving instances")
-    solvers = tuple(SOLVERS)  # those not installed (the mpc extra) are skipped, with a note
-    common = {
-        "dirs": tuple(folders),
-        "out": out,
-        "solvers": solvers,
-        "formulations": FORMULATIONS,
-        "time_limit": plan.time_limit,
-        "progress": progress,
-        "cluster": config.cluster,
-        "workers": config.workers,
-    }
     solved = runner.run_solve(
         runner.SolveConfig(
             **common, starts=("cold", "warm"), repeats=plan.repeats, windows=plan.windows
@@ -351,6 +403,11 @@ def run_all(config: AllConfig) -> int:
             )
             say("  paced: " + paced.line())
             solved = paced if paced.exit_status else solved
+        if plan.tuned_windows and solved.exit_status != EXIT_INTERRUPTED:
+            tuned = _run_tuned(plan, folders, common)
+            if tuned is not None:
+                say("  tuned (held-out steps): " + tuned.line())
+                solved = tuned if tuned.exit_status else solved
     code = solved.exit_status
     if code == EXIT_INTERRUPTED:
         return code
@@ -366,6 +423,10 @@ def run_all(config: AllConfig) -> int:
         [loop_compare.CONFIGS[c] for c in sorted(planned)]
     )[1]:
         say(f"  skipping loop config {name}: {reason}")
+    cluster, workers = config.cluster, config.workers
+    side = min(plan.side_by_side, os.cpu_count() or 1)
+    if cluster is None and workers is None and side > 1:
+        cluster, workers = "local", side
     for names, configs in plan.loops:
         loop_compare.compare(
             [load_scenario(n) for n in names],
@@ -374,8 +435,8 @@ def run_all(config: AllConfig) -> int:
             time_limit=plan.loop_time_limit,
             stop=plan.loop_stop,
             progress=progress,
-            cluster=config.cluster,
-            workers=config.workers,
+            cluster=cluster,
+            workers=workers,
         )
     timings["loop"] = time.perf_counter() - start
 
@@ -390,7 +451,7 @@ def run_all(config: AllConfig) -> int:
                 out=out,
                 levels=beyond.levels,
                 max_size=beyond.max_size,
-                workers=config.workers or 1,
+                workers=config.workers or side,
                 cluster=config.cluster,
                 progress=progress,
             )

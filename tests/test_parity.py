@@ -19,9 +19,9 @@ import pytest
 
 from qpbench.bench.beyond import BeyondConfig, run_beyond
 from qpbench.bench.beyond_results import read_results
-from qpbench.bench.noise import read_noise
 from qpbench.bench.results import load_results
 from qpbench.bench.runner import SolveConfig, run_solve
+from qpbench.noise import read_noise
 
 pytestmark = pytest.mark.filterwarnings("ignore")
 
@@ -126,7 +126,7 @@ def test_misbehaving_solvers_get_the_same_status_on_every_path(tmp_path: Path, b
         )
     )
     assert summary.exit_status == 0
-    rows = read_results(tmp_path / "beyond" / "beyond" / "results.csv")
+    rows = read_results(tmp_path / "beyond" / "beyond")
     beyond = {name: set(rows[rows.solver == name].status) for name in EXPECTED}
     expected = {name: {status} for name, status in EXPECTED.items()}
     assert serial == expected

@@ -15,9 +15,10 @@ and each requested solver and settings level, the QP is solved
   takes them (:mod:`qpbench.bench.initvals`);
 - ``hot``: as an MPC loop runs the solver: each chain (scenario, solver, level)
   through one persistent session, in step order, warm-started from the
-  session's previous solution shifted one step along the horizon
-  (:mod:`qpbench.bench.chains`). ``runtime`` is the session's data update +
-  solve, one call per step; ``setup_time`` the session's setup.
+  session's previous solution, as it is (unshifted, the default of
+  :data:`qpbench.sessions.warm_start.DEFAULT_WARM_MODE`; :mod:`qpbench.bench.chains`).
+  ``runtime`` is the session's data update + solve, one call per step;
+  ``setup_time`` the session's setup.
 
 Every start runs as a chain of steps in step order, timed by one protocol
 (:mod:`qpbench.bench.chains`) in a worker process (:mod:`qpbench.bench.worker`)
@@ -25,7 +26,7 @@ that is restarted if a solver crashes it: ``--repeats R`` is R passes over the
 chain, a row's runtime the median of its step over the passes, with no untimed
 warm-up. ``paced`` rows are ``hot`` chains whose steps start at the τ ticks.
 A noise-floor workload is timed the same way before and after the chains
-(:mod:`qpbench.bench.noise`). Every row has the scenario's sampling
+(:mod:`qpbench.noise`). Every row has the scenario's sampling
 interval ``tau`` and ``deadline_miss`` (``runtime`` > τ, or no runtime).
 The metrics (:mod:`qpbench.solvers.kkt`) are computed against a reference solution
 computed once per instance and cached (:mod:`qpbench.bench.reference_cache`). Rows
@@ -57,7 +58,8 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from qpbench.bench import noise, reference_cache
+from qpbench import noise
+from qpbench.bench import reference_cache
 from qpbench.bench.chains import ChainStep, ChainTask, StepInit, run_chain
 from qpbench.bench.initvals import dual_options
 from qpbench.bench.results import RESULTS_FILE, ResultsStore
@@ -68,6 +70,7 @@ from qpbench.bench.worker import (
     Worker,
     WorkerDiedError,
     _load_function,
+    drive_workers,
     split_spec,
 )
 from qpbench.errors import (
@@ -88,8 +91,12 @@ from qpbench.solvers.settings import (
     DEFAULT_SOLVERS,
     LEVELS,
     SOLVERS,
+    TUNED,
+    SettingsLevel,
     SolverInfo,
     custom_solver_info,
+    get_level,
+    register_level,
 )
 from qpbench.versions import record_run
 
@@ -122,6 +129,7 @@ class RunSummary:
     invalid: list[tuple[str, str]] = field(default_factory=list)
     skipped_solvers: list[tuple[str, str]] = field(default_factory=list)
     reference_failures: int = 0
+    stale_rows: int = 0
     interrupted: bool = False
 
     @property
@@ -143,6 +151,8 @@ class RunSummary:
             f"{self.present_rows} already present",
             f"{len(self.invalid)} invalid instance files skipped",
         ]
+        if self.stale_rows:
+            parts.insert(2, f"{self.stale_rows} stale rows dropped (instance file changed)")
         if self.reference_failures:
             parts.append(f"{self.reference_failures} instances without accepted reference")
         status = "interrupted" if self.interrupted else "done"
@@ -206,6 +216,9 @@ class SolveConfig:
         Worker processes of a ``local`` cluster (None: one per core).
     tau
         Deadline τ of the steps whose files carry none [s]; None: no deadline.
+    extra_levels
+        Levels beyond the anchors (``tuned``, ``qpbench tune``'s candidates),
+        registered in every process that builds rows (:func:`register_level`).
     time_limit_taus
         Also limit each call to this many deadlines τ of its chain (None: only
         ``time_limit``); the row's ``time_limit`` is the limit that applied.
@@ -228,6 +241,7 @@ class SolveConfig:
     workers: int | None = None
     tau: float | None = None
     time_limit_taus: float | None = None
+    extra_levels: tuple[SettingsLevel, ...] = ()
 
     def effective_time_limit(self, taus: Sequence[float | None]) -> float:
         """The limit on each call of a chain whose steps have deadlines ``taus`` [s].
@@ -242,9 +256,12 @@ class SolveConfig:
 
     def validate(self) -> None:
         """Raise :class:`~qpbench.errors.QPBenchError` naming the first bad field."""
+        extra = {lv.name for lv in self.extra_levels}
         for level in self.settings:
-            if level not in LEVELS:
-                _bad_usage(f"unknown settings level {level!r} (known: {', '.join(LEVELS)})")
+            if level not in LEVELS and level not in extra:
+                hint = " (give --tuned FILE)" if level == TUNED else ""
+                known = ", ".join([*LEVELS, *sorted(extra)])
+                _bad_usage(f"unknown settings level {level!r}{hint} (known: {known})")
         for start in self.starts:
             if start not in STARTS:
                 _bad_usage(f"unknown start {start!r} (known: {', '.join(STARTS)})")
@@ -275,7 +292,7 @@ def resolve_solvers(names: Sequence[str], summary: RunSummary) -> list[SolverCho
     register_solvers()
     register_mpc_solvers()  # hpipm, qpoases, if casadi is installed
     choices: list[SolverChoice] = []
-    for spec in split_list(names):
+    for spec in dict.fromkeys(split_list(names)):  # a name given twice runs once
         name, target = split_spec(spec)
         if target is not None:
             try:
@@ -357,7 +374,7 @@ def _reopens_from_store(store: ResultsStore) -> dict[tuple[str, str, str], int]:
 
 def _open(
     r: discovery.InstanceRef,
-    manifests: dict[Path, dict[str, str]],
+    manifests: dict[Path, dict[str, str] | InstanceError],
     cache: InstanceCache | None = None,
     tau_default: float | None = None,
 ) -> tuple[_Instance, Any]:
@@ -373,15 +390,40 @@ def _open(
         If the file is invalid.
     """
     problem, meta, _ = load_instance(r.path) if cache is None else cache.get(r.path)
-    tau = float(meta["tau"]) if "tau" in meta else tau_default
+    tau = float(meta["tau"]) if "tau" in meta else tau_default  # checked when loaded
     if r.path.parent not in manifests:
-        manifests[r.path.parent] = discovery.manifest_hashes(r.path.parent)
-    expected = manifests[r.path.parent].get(r.path.name)
+        try:
+            manifests[r.path.parent] = discovery.manifest_hashes(r.path.parent)
+        except InstanceError as exc:
+            manifests[r.path.parent] = exc
+    hashes = manifests[r.path.parent]
+    if isinstance(hashes, InstanceError):
+        raise InstanceError(r.path, f"cannot check sha256: {hashes}")
+    expected = hashes.get(r.path.name)
     sha = sha256_file(r.path)
     if expected is not None and expected != sha:
         raise InstanceError(r.path, "sha256 differs from manifest.json")
     n, n_eq, n_ineq = discovery.sizes(problem)
     return _Instance(r, sha, n, n_eq, n_ineq, tau), problem
+
+
+def drop_stale_rows(
+    refs: list[discovery.InstanceRef], store: ResultsStore, summary: RunSummary
+) -> None:
+    """Drop the stored rows of every instance file whose content (sha256) changed."""
+    current: dict[str, str] = {}
+    for r in refs:
+        try:
+            current[r.name] = sha256_file(r.path)
+        except OSError as exc:
+            logger.warning("cannot hash %s: %s", r.path, exc)
+    summary.stale_rows += store.drop_stale(current)
+    if summary.stale_rows:
+        logger.warning(
+            "%d stored rows were computed on instance files that changed since; "
+            "they are dropped and computed again",
+            summary.stale_rows,
+        )
 
 
 def _reference(
@@ -421,6 +463,9 @@ def _find_instances(config: SolveConfig, summary: RunSummary) -> list[discovery.
             or windows[r.scenario][0] <= r.step <= windows[r.scenario][1]
         ]
         for r in found:
+            if r.step > discovery.MAX_STEP:
+                summary.invalid.append((str(r.path), f"step number {r.step} too large"))
+                continue
             if r.name in seen:
                 summary.invalid.append((str(r.path), f"duplicate instance name {r.name}"))
                 continue
@@ -480,13 +525,14 @@ def run_solve(config: SolveConfig) -> RunSummary:
     RunError
         When the solver worker cannot start (nothing of the run is stored).
     """
-    from tqdm import tqdm
+    from qpbench.progress import progress_bar
 
     config.validate()
+    register_level(*config.extra_levels)
     started = time.perf_counter()
     summary = RunSummary(out=config.out)
-    levels = list(config.settings)
-    starts = list(config.starts)
+    levels = list(dict.fromkeys(config.settings))  # each given once
+    starts = list(dict.fromkeys(config.starts))
     solvers = resolve_solvers(config.solvers, summary)
     if not solvers:
         summary.nothing_to_run = True
@@ -495,6 +541,7 @@ def run_solve(config: SolveConfig) -> RunSummary:
     out: Path = config.out
     store = ResultsStore(out)
     record_run(out, "qpbench solve")
+    drop_stale_rows(refs, store, summary)
     to_open, chains = plan_chains(refs, solvers, levels, starts, store, summary)
     if config.cluster is not None:
         from qpbench.bench.distributed import solve_on_cluster
@@ -504,7 +551,7 @@ def run_solve(config: SolveConfig) -> RunSummary:
     worker = Worker()
     # smoothing=0: the ETA from the average rate of the whole run; the solves differ
     # by orders of magnitude between families, so a recent-rate ETA misleads.
-    bar = tqdm(
+    bar = progress_bar(
         total=n_tasks,
         desc="qpbench solve",
         unit="solve",
@@ -526,9 +573,14 @@ def run_solve(config: SolveConfig) -> RunSummary:
 
     try:
         worker.ensure_started()
+        if chains:  # the child reads the files while this process opens them
+            worker.preload([str(r.path) for r in to_open])
         opened = open_instances(worker, config, to_open, cache, summary)
         if chains:
             noise.calibrate(worker, out, "solve", "before")
+        # the clock of the ETA starts with the first timed solve, not before the
+        # references and the calibration (minutes on a fresh run)
+        bar.reset(total=n_tasks)
         run_chains(worker, config, store, chains, opened, emit, cache)
         if chains:
             noise.calibrate(worker, out, "solve", "after")
@@ -545,6 +597,27 @@ def run_solve(config: SolveConfig) -> RunSummary:
 Opened = dict[str, tuple[_Instance, reference_cache.CachedReference]]
 
 
+def precompute_references(config: SolveConfig) -> int:
+    """Solve and cache the reference of every instance of ``config``; time nothing.
+
+    ``qpbench all`` calls it while numba still compiles the neural kernels, so its
+    workers do not load them. Returns the number of instances opened.
+    """
+    config.validate()
+    summary = RunSummary(out=config.out)
+    refs = _find_instances(config, summary)
+    with Worker(warm=False) as worker:
+        found = []
+        manifests: dict[Path, dict[str, str]] = {}
+        for r in refs:
+            try:
+                found.append(_open(r, manifests, None, config.tau))
+            except InstanceError:
+                continue  # named by the run that uses it
+        compute_references(worker, found, config, warm=False)
+    return len(found)
+
+
 def open_instances(
     worker: Worker,
     config: SolveConfig,
@@ -553,7 +626,7 @@ def open_instances(
     summary: RunSummary,
 ) -> Opened:
     """Read, validate and find the reference of each instance; invalid files are named."""
-    manifests: dict[Path, dict[str, str]] = {}
+    manifests: dict[Path, dict[str, str] | InstanceError] = {}
     found: list[tuple[_Instance, Any]] = []
     for r in refs:
         try:
@@ -572,12 +645,16 @@ def open_instances(
 
 
 def compute_references(
-    worker: Worker, found: list[tuple[_Instance, Any]], config: SolveConfig
+    worker: Worker,
+    found: list[tuple[_Instance, Any]],
+    config: SolveConfig,
+    warm: bool = True,
 ) -> dict[str, reference_cache.CachedReference]:
     """The reference of each instance: from the cache, else solved and cached.
 
     Nothing is timed yet, so the missing ones are solved on every core: ``worker``
-    and one more worker process per further core, each driven by a thread.
+    and one more worker process per further core, each driven by a thread
+    (``warm``: those load the neural kernels as they start, as ``worker`` did).
     """
     import os
     import threading
@@ -595,40 +672,24 @@ def compute_references(
     if not missing:
         return references
     n_workers = max(1, min(os.cpu_count() or 1, len(missing) // 8, 4))
-    workers = [worker] + [Worker() for _ in range(n_workers - 1)]
     lock = threading.Lock()
-    failures: list[BaseException] = []
 
-    def drain(w: Worker) -> None:
-        try:
-            while True:
-                with lock:
-                    if not missing or failures:
-                        return
-                    inst, problem = missing.pop()
-                ref = _reference(w, inst, problem, config.out, config.reference_time_limit)
-                with lock:
-                    references[inst.ref.name] = ref
-        except BaseException as exc:  # e.g. a worker that cannot start: stop all
-            failures.append(exc)
+    def drain(w: Worker, stop: threading.Event) -> None:
+        while True:
+            with lock:
+                if not missing or stop.is_set():
+                    return
+                inst, problem = missing.pop()
+            ref = _reference(w, inst, problem, config.out, config.reference_time_limit)
+            with lock:
+                references[inst.ref.name] = ref
 
-    threads = [threading.Thread(target=drain, args=(w,), daemon=True) for w in workers]
-    try:
-        for t in threads:
-            t.start()
-        while any(t.is_alive() for t in threads):
-            for t in threads:
-                t.join(0.2)
-    except KeyboardInterrupt:
-        failures.append(KeyboardInterrupt())
-        for t in threads:
-            t.join(5.0)
-        raise
+    extra = [Worker(warm=warm) for _ in range(n_workers - 1)]
+    try:  # not killed on Ctrl-C: a killed reference solve would be cached as a failure
+        drive_workers([worker, *extra], drain, kill=False)
     finally:
-        for w in workers[1:]:
+        for w in extra:
             w.close()
-    if failures:
-        raise failures[0]
     return references
 
 
@@ -728,7 +789,8 @@ def run_chain_rows(
     """
     session = start in ("hot", "paced")
     time_limit = config.effective_time_limit([opened[r.name][0].tau for r in refs])
-    options = solver.info.settings(LEVELS[level], time_limit)
+    register_level(*config.extra_levels)  # a Dask worker knows only the anchors
+    options = solver.info.settings(get_level(level), time_limit)
     task = ChainTask(
         paths=[str(r.path) for r in refs],
         steps=[int(r.step) for r in refs],

@@ -1,10 +1,11 @@
-"""``qpbench report [RESULTS...] [--out reports/]``: the Markdown report with figures."""
+"""``qpbench report [RESULTS...] [--out DIR]``: the Markdown report with figures."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
+from qpbench.cli.common import positive_number, unique
 from qpbench.errors import EXIT_OK
 
 
@@ -22,11 +23,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="results directories (default: results)",
     )
     p.add_argument(
-        "--out", type=Path, default=Path("reports"), help="output directory (default: reports)"
+        "--out",
+        type=Path,
+        help="output directory (default: the first RESULTS/report; the committed example "
+        "report is regenerated with --out reports)",
     )
     p.add_argument(
         "--shift",
-        type=float,
+        type=positive_number,
         default=SHIFT,
         metavar="S",
         help=f"shift of the shifted geometric mean, in s (default {SHIFT:g})",
@@ -39,10 +43,11 @@ def run(args: argparse.Namespace) -> int:
     """Write the report; print its path."""
     from qpbench.report import ReportConfig, build_report
 
+    results = tuple(unique("RESULTS", args.results, "qpbench report"))
     path = build_report(
         ReportConfig(
-            results=tuple(args.results),
-            out=args.out,
+            results=results,
+            out=args.out if args.out is not None else results[0] / "report",
             shift=args.shift,
             figures=not args.no_figures,
         )

@@ -9,10 +9,13 @@ from pathlib import Path
 
 from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
 from qpbench.cli.common import (
+    MAX_REPEATS,
     add_results_options,
     add_time_limit_option,
+    int_up_to,
     positive_int,
     positive_seconds,
+    unique,
 )
 
 
@@ -74,7 +77,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--repeats",
-        type=positive_int,
+        type=int_up_to(MAX_REPEATS),
         default=DEFAULT_REPEATS,
         metavar="R",
         help="passes over each chain of steps, no warm-up; a row's runtime is the median "
@@ -118,6 +121,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="instance files: condensed (10, step_N.npz) and/or sparse (9, step_N.sparse.npz)"
         " (default: condensed)",
     )
+    p.add_argument(
+        "--tuned",
+        type=Path,
+        metavar="FILE",
+        help="settings file of the tuned level (written by qpbench tune); with "
+        "--settings ... tuned and no FILE: problems/tuned.json",
+    )
     add_cluster_arguments(p)
     p.set_defaults(func=run)
 
@@ -125,22 +135,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Parse into a :class:`~qpbench.bench.runner.SolveConfig`, run, print the summary."""
     from qpbench.bench.runner import SolveConfig, run_solve, split_list
+    from qpbench.solvers.settings import TUNED
+    from qpbench.solvers.settings_file import DEFAULT_TUNED_FILE, read_settings_file
 
+    cmd = "qpbench solve"
+    settings = tuple(unique("--settings", split_list(args.settings), cmd))
+    extra = ()
+    if args.tuned is not None or TUNED in settings:
+        extra = (read_settings_file(args.tuned or DEFAULT_TUNED_FILE),)
     config = SolveConfig(
-        dirs=tuple(args.dirs),
-        solvers=tuple(split_list(args.solvers)),
-        settings=tuple(split_list(args.settings)),
-        starts=tuple(split_list(args.start)),
+        dirs=tuple(unique("DIR", args.dirs, cmd)),
+        solvers=tuple(unique("--solvers", split_list(args.solvers), cmd)),
+        settings=settings,
+        starts=tuple(unique("--start", split_list(args.start), cmd)),
         repeats=args.repeats,
         out=args.out,
         time_limit=args.time_limit,
         reference_time_limit=args.reference_time_limit,
         max_steps=args.max_steps,
         progress=not args.no_progress,
-        formulations=tuple(args.formulations),
+        formulations=tuple(unique("--formulations", args.formulations, cmd)),
         warm_mode=args.warm_mode,
         tau=args.tau,
         time_limit_taus=args.time_limit_taus,
+        extra_levels=extra,
     )
     config.validate()  # before a cluster is started
     with cluster_session(args, "solve") as address:

@@ -12,10 +12,12 @@ solver that hangs or crashes the interpreter is recorded as ``timeout`` or
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
 import multiprocessing
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -24,13 +26,14 @@ from typing import Any
 
 import pandas as pd
 
+from qpbench import noise
 from qpbench.errors import QPBenchError
 from qpbench.fileio import FolderLock, write_atomic
 from qpbench.loop.metrics import LoopMetrics
 from qpbench.loop.solver import LoopSolver
 from qpbench.model.scenario import Scenario, load_scenario
-from qpbench.procs import start_solver_child
-from qpbench.solvers.settings import SOLVERS, runs_on
+from qpbench.procs import run_child, start_solver_child
+from qpbench.solvers.settings import SOLVERS, SettingsLevel, runs_on
 from qpbench.versions import record_run
 
 logger = logging.getLogger(__name__)
@@ -90,19 +93,9 @@ def _converged(scenario: Scenario) -> dict[str, Any]:
 #: Suffix of a config that hands its solver the sparse scheme (9), as in the report.
 SPARSE_SUFFIX = "-sparse"
 #: QP solvers in the closed loop at their defaults, each on every formulation the
-#: settings table (:data:`qpbench.solvers.settings.SOLVERS`) allows it, in table order.
-LOOP_QP_SOLVERS = (
-    "osqp",
-    "clarabel",
-    "proxqp",
-    "piqp",
-    "daqp",
-    "quadprog",
-    "highs",
-    "qpalm",
-    "hpipm",
-    "qpoases",
-)
+#: settings table (:data:`qpbench.solvers.settings.SOLVERS`) allows it, in table order:
+#: every entry with ``loop`` set (all but the neural solvers, which have their own).
+LOOP_QP_SOLVERS = tuple(name for name, info in SOLVERS.items() if info.loop)
 
 
 def _table_options(solver: str) -> Callable[[Scenario], dict[str, Any]]:
@@ -204,6 +197,39 @@ def missing_solver(config: LoopConfig) -> str | None:
     return None if is_installed(config.solver) else f"solver {config.solver} not installed"
 
 
+#: Suffix of a config at the ``tuned`` level of a settings file.
+TUNED_SUFFIX = "-tuned"
+
+
+def tuned_configs(level: SettingsLevel) -> list[LoopConfig]:
+    """``<solver>-tuned`` for each QP solver of ``level`` (a ``qpbench tune`` file), on (10).
+
+    Each runs at the file's tolerance with its tuned options on top (the
+    ``<solver>`` configs run at the solver's plain defaults).
+    """
+    out = []
+    for name in LOOP_QP_SOLVERS:
+        if not level.solver_options.get(name):
+            continue
+        options = SOLVERS[name].settings(level)
+        out.append(
+            LoopConfig(
+                name + TUNED_SUFFIX,
+                name,
+                lambda scenario, options=options: dict(options),
+                f"{name} at ε = {level.eps_abs:g} with the tuned options "
+                f"{dict(level.solver_options[name])}",
+            )
+        )
+    return out
+
+
+def register_configs(configs: Sequence[LoopConfig]) -> None:
+    """Add ``configs`` to :data:`CONFIGS` in this process (e.g. :func:`tuned_configs`)."""
+    for config in configs:
+        CONFIGS[config.name] = config
+
+
 def installed_configs(
     configs: Sequence[LoopConfig],
 ) -> tuple[list[LoopConfig], list[tuple[str, str]]]:
@@ -283,9 +309,12 @@ def run_config(
     }
     start = time.perf_counter()
     context = multiprocessing.get_context("fork")
+    errors, report = context.Pipe(duplex=False)  # the child's error, one line
     child = context.Process(
-        target=_run_one,
+        target=run_child,  # no traceback of the child reaches the user (a full disk, ...)
         args=(
+            _run_one,
+            report,
             scenario if scenario.path is None else str(scenario.path),
             config,
             str(record),
@@ -294,6 +323,7 @@ def run_config(
         daemon=True,
     )
     child.start()
+    report.close()
     try:
         child.join(time_limit)
     finally:  # an interrupted parent takes its child along
@@ -308,12 +338,17 @@ def run_config(
     elif child.exitcode != 0 or not metrics_file.exists():
         code = child.exitcode
         status = "crashed" if code is not None and code < 0 else "error"
-        row.update(status=status, complete=False, error=f"child exit code {code}")
+        message = f"child exit code {code}"
+        with contextlib.suppress(EOFError, OSError):
+            if errors.poll():
+                message = f"{errors.recv()} ({message})"
+        row.update(status=status, complete=False, error=message)
     else:
         metrics = json.loads(metrics_file.read_text())
         metrics_file.unlink()
         row.update(metrics)
         row["status"] = "ok"
+    errors.close()
     row["wall_time"] = time.perf_counter() - start
     if row["status"] != "ok":
         row["record"] = row["record"] if record.exists() else ""
@@ -380,7 +415,7 @@ def compare(
     configs, skipped = installed_configs(configs)
     for name, reason in skipped:
         logger.warning("loop config %s skipped: %s", name, reason)
-    with FolderLock(out / LOOP_DIR, "qpbench loop"):
+    with FolderLock(out, "qpbench loop", shared=True), FolderLock(out / LOOP_DIR, "qpbench loop"):
         record_run(out, "qpbench loop")
         return _compare_locked(
             scenarios, configs, out, time_limit, stop, force, progress, cluster, workers
@@ -402,13 +437,43 @@ def _compare_locked(
     table = read_summary(out)
     done = set(zip(table.scenario, table.config, strict=True)) if len(table) else set()
     todo = [(s, c) for s in scenarios for c in configs if force or (s.name, c.name) not in done]
+    side = _side_by_side(cluster, workers, len(todo))
+    if side:
+        noise.calibrate_side_by_side(out, "loop", "before", side)
     if cluster is not None:
         from qpbench.loop.distributed import compare_on_cluster
 
-        return compare_on_cluster(table, todo, out, time_limit, stop, cluster, workers, progress)
-    from tqdm import tqdm
+        table = compare_on_cluster(table, todo, out, time_limit, stop, cluster, workers, progress)
+    else:
+        table = _compare_here(table, todo, out, time_limit, stop, progress)
+    if side:
+        noise.calibrate_side_by_side(out, "loop", "after", side)
+    return table
 
-    bar = tqdm(todo, desc="closed loop", unit="run", disable=not progress)
+
+def _side_by_side(cluster: str | None, workers: int | None, runs: int) -> int:
+    """Closed-loop runs timed at once on this host (0: none, or not known here)."""
+    if not runs:
+        return 0
+    if cluster is None:
+        return 1
+    if cluster == "local":
+        return min(workers or 1, os.cpu_count() or 1, runs)
+    return 0  # remote workers: their hosts' load is not seen from here
+
+
+def _compare_here(
+    table: pd.DataFrame,
+    todo: list[tuple[Scenario, LoopConfig]],
+    out: Path,
+    time_limit: float,
+    stop: float | None,
+    progress: bool,
+) -> pd.DataFrame:
+    """The runs ``todo`` one after the other, each in a child of this process."""
+    from qpbench.progress import progress_bar
+
+    bar = progress_bar(todo, desc="closed loop", unit="run", disable=not progress)
     for scenario, config in bar:
         bar.set_postfix_str(f"{scenario.name} / {config.name}")
         row = run_config(scenario, config, out / LOOP_DIR / scenario.name, time_limit, stop)

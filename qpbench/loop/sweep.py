@@ -53,7 +53,8 @@ from qpbench import cluster as dask_cluster
 from qpbench.errors import QPBenchError, ScenarioError
 from qpbench.fileio import FolderLock, write_atomic
 from qpbench.loop.compare import CONFIGS, RUN_TIME_LIMIT
-from qpbench.loop.distributed import LoopRun, loop_task, lost_run, write_record
+from qpbench.loop.distributed import LoopRun, loop_task, lost_run_error, write_record
+from qpbench.loop.metrics import missed_deadlines
 from qpbench.model.scenario import Scenario, scenario_from_dict
 from qpbench.versions import record_run
 
@@ -331,9 +332,10 @@ def load_sweep(name_or_path: str | Path) -> Sweep:
 
 
 def deadline_misses(record: pd.DataFrame, tau: float) -> float:
-    """Share of the steps whose solve time exceeds ``tau`` [s] (NaN without steps)."""
-    times = record["solve_time"].to_numpy(dtype=float)
-    return float(np.mean(times > tau)) if times.size else math.nan
+    """Share of the steps that missed the deadline ``tau`` [s]
+    (:func:`~qpbench.loop.metrics.missed_deadlines`; NaN without steps)."""
+    misses = missed_deadlines(record["solve_time"], tau)
+    return float(np.mean(misses)) if misses.size else math.nan
 
 
 def summary_row(sweep: Sweep, point: GridPoint, run: LoopRun) -> dict[str, Any]:
@@ -363,15 +365,23 @@ def read_sweep_summary(folder: Path) -> pd.DataFrame:
     Raises
     ------
     QPBenchError
-        If it exists but cannot be read.
+        If it exists but cannot be read, or is not a sweep summary (no
+        ``point``, ``config``, ``status`` or ``msre`` column, or a non-numeric
+        ``msre``, e.g. another tool's ``summary.csv``).
     """
     path = folder / SUMMARY
     if not path.exists():
         return pd.DataFrame(columns=["point", *RESULT_COLUMNS])
     try:
-        return pd.read_csv(path)
-    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
+        table = pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as exc:
         raise QPBenchError(f"{path}: unreadable sweep summary: {exc}") from exc
+    missing = [c for c in ("point", "config", "status", "msre") if c not in table.columns]
+    if missing:
+        raise QPBenchError(f"{path}: not a qpbench sweep summary (no column {missing[0]!r})")
+    if len(table) and not pd.api.types.is_numeric_dtype(table["msre"]):
+        raise QPBenchError(f"{path}: not a qpbench sweep summary (column 'msre' not numeric)")
+    return table
 
 
 def _write_summary(folder: Path, sweep: Sweep, table: pd.DataFrame) -> None:
@@ -454,7 +464,8 @@ def run_sweep(config: SweepConfig) -> pd.DataFrame:
     check_configs(configs)
     stop = config.stop if config.stop is not None else sweep.stop
     folder = sweep_folder(config.out, sweep.name)
-    with FolderLock(folder, "qpbench sweep"):  # one run at a time into a sweep folder
+    # one command at a time into --out, one run at a time into a sweep folder
+    with FolderLock(config.out, "qpbench sweep", shared=True), FolderLock(folder, "qpbench sweep"):
         record_run(config.out, "qpbench sweep")
         return _run_locked(config, sweep, configs, stop, folder)
 
@@ -467,7 +478,7 @@ def _run_locked(
     folder: Path,
 ) -> pd.DataFrame:
     """:func:`run_sweep` once ``folder`` is locked against a second run."""
-    from tqdm import tqdm
+    from qpbench.progress import progress_bar
 
     _write_meta(folder, sweep, configs)
     table = read_sweep_summary(folder)
@@ -483,7 +494,7 @@ def _run_locked(
         len(todo),
     )
     tasks = [((p, c), (p.scenario, CONFIGS[c], config.time_limit, stop)) for p, c in todo]
-    bar = tqdm(
+    bar = progress_bar(
         total=len(tasks), desc=f"sweep {sweep.name}", unit="run", disable=not config.progress
     )
     try:
@@ -493,10 +504,8 @@ def _run_locked(
         for done_task in runs:
             point, name = done_task.key
             if done_task.error is not None:
-                reason = f"lost on the cluster: {type(done_task.error).__name__}"
-                run = lost_run(point.scenario, CONFIGS[name], reason)
-            else:
-                run = done_task.result
+                raise lost_run_error(f"qpbench sweep {point.name} / {name}", done_task.error)
+            run = done_task.result
             write_record(folder / RECORDS / point.name, run)
             row = summary_row(sweep, point, run)
             keep = ~((table.point == point.name) & (table.config == name))

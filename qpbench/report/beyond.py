@@ -1,4 +1,4 @@
-"""The report's "Beyond RHC" section: ``RESULTS/beyond/results.csv`` of ``qpbench beyond``.
+"""The report's "Beyond RHC" section: ``RESULTS/beyond/results.parquet`` of ``qpbench beyond``.
 
 Per solver (rnn, dnn, then the peers in the settings table's order): the
 success rate at each settings level, the shifted geometric mean of runtime
@@ -60,6 +60,12 @@ def _levels(df: pd.DataFrame) -> list[str]:
     return [lv for lv in LEVELS if lv in present] + sorted(present - set(LEVELS))
 
 
+def _ms(seconds: float) -> str:
+    """A time [s] in ms, 3 significant digits, without an exponent."""
+    ms = 1e3 * seconds
+    return f"{ms:.3g}" if ms < 1000 else f"{ms:.0f}"
+
+
 def effective_runtime(df: pd.DataFrame) -> pd.Series:
     """Runtime of a success, else the time limit [s]."""
     return df["runtime"].where(df["success"], df["time_limit"]).fillna(df["time_limit"])
@@ -68,9 +74,11 @@ def effective_runtime(df: pd.DataFrame) -> pd.Series:
 def summary_table(
     df: pd.DataFrame, shift: float = SHIFT, short_shift: float | None = SHORT_SHIFT
 ) -> pd.DataFrame:
-    """Solver × level: ``solved/problems (rate)``, ``shgeom [s] (×best)`` at each shift.
+    """Solver × level: ``solved/problems (rate)`` and ``shgeom [ms] (×best)`` at each shift.
 
-    The second shgeom column (``short_shift``, None for none) follows the first.
+    ``fail`` when a solver solved none (the mean is then the time limit, not a
+    time). The second shgeom column (``short_shift``, None for none) follows the
+    first.
     """
     df = df.assign(effective=effective_runtime(df))
     levels = _levels(df)
@@ -90,8 +98,10 @@ def summary_table(
                 continue
             means = by["effective"].apply(lambda v, sh=sh: shifted_geometric_mean(v.to_numpy(), sh))
             best = means.min()
-            out[f"`{level}` shgeom{label} [s] (×best)"] = [
-                f"{means[s]:.3g} (×{means[s] / best:.3g})" if s in means and best > 0 else "—"
+            out[f"`{level}` shgeom{label} [ms] (×best)"] = [
+                ("fail" if solved[s] == 0 else f"{_ms(means[s])} (×{means[s] / best:.3g})")
+                if s in means and best > 0
+                else "—"
                 for s in out.index
             ]
     return out
@@ -124,7 +134,7 @@ def _profile(df: pd.DataFrame, levels: list[str]) -> object:
 
 
 def find_results(dirs: Sequence[Path]) -> Path | None:
-    """The first ``DIR/beyond/results.csv`` under ``dirs`` (None if there is none)."""
+    """The first ``DIR/beyond/results.parquet`` under ``dirs`` (None if there is none)."""
     for d in dirs:
         path = Path(d) / BEYOND_DIR / RESULTS_FILE
         if path.is_file():
@@ -164,7 +174,7 @@ def section_beyond(
     Parameters
     ----------
     dirs
-        Results directories; the first with ``beyond/results.csv`` is used.
+        Results directories; the first with ``beyond/results.parquet`` is used.
     out
         Report directory (the figure goes to ``out/figures``).
     with_figures
@@ -172,10 +182,10 @@ def section_beyond(
     """
     head = "## Beyond RHC: dense Maros-Meszaros\n"
     path = find_results(dirs)
-    df = read_results(path) if path is not None else None
+    df = read_results(path.parent) if path is not None else None
     if df is None or df.empty:
         return (
-            head + "\nNo results (`beyond/results.csv`): run `qpbench beyond --out RESULTS` "
+            head + "\nNo results (`beyond/results.parquet`): run `qpbench beyond --out RESULTS` "
             "(or `qpbench all`) to fill this section.\n",
             [],
         )
@@ -192,8 +202,8 @@ def section_beyond(
         "one cold call per problem, solver and settings level, each in a worker process "
         f"with a wall-clock limit of {limits} s. Success: status `solved` and primal "
         "residual, dual residual and duality gap ≤ the level's ε. shgeom: shifted "
-        f"geometric mean of runtime, shift {SHIFT:g} s, a failure counted at the time "
-        f"limit (qpbenchmark's), and with shift {SHORT_SHIFT * 1e3:g} ms (`shgeom "
+        f"geometric mean of runtime in ms, shift {1e3 * SHIFT:g} ms, a failure counted at the "
+        f"time limit (qpbenchmark's), and with shift {SHORT_SHIFT * 1e3:g} ms (`shgeom "
         f"{SHORT_SHIFT * 1e3:g} ms`: for solves of a few ms the 10 s shift hides factors "
         "of 2-3), each with its ratio to the best solver at that level "
         '(`reports/README.md`, "Beyond RHC").\n',
@@ -203,7 +213,12 @@ def section_beyond(
         parts.append(
             "Not run: " + "; ".join(f"{name} ({reason})" for name, reason in skipped) + ".\n"
         )
-    parts.append(markdown_table(summary_table(df), "Success rate and runtime per settings level"))
+    parts.append(
+        markdown_table(
+            summary_table(df),
+            f"Success rate and runtime per settings level ({n_problems} problems)",
+        )
+    )
     parts.append(
         markdown_table(
             failure_table(df),

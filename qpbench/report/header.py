@@ -13,7 +13,8 @@ import pandas as pd
 
 from qpbench.report.inputs import Inputs
 from qpbench.report.markdown import markdown_table
-from qpbench.versions import describe_runs, git_commit, package_versions
+from qpbench.solvers.settings import solver_packages
+from qpbench.versions import VERSIONED_PACKAGES, describe_runs, git_commit, package_versions
 
 logger = logging.getLogger(__name__)
 
@@ -33,34 +34,43 @@ def cpu_info() -> str:
 
 
 def describe_noise(dirs: Sequence[Path]) -> tuple[str, list[str]]:
-    """The noise floor of the runs in ``dirs`` (:mod:`qpbench.bench.noise`), and warnings.
+    """The noise floor of the runs in ``dirs`` (:mod:`qpbench.noise`), and warnings.
 
-    One clause per stage and moment: the workload's median and p99 [µs] and how
-    many timed processes ran side by side; a warning names every calibration
-    whose p99/median is above :data:`~qpbench.bench.noise.NOISY_RATIO`.
+    One clause per timed stage (``solve``, ``loop``, ``beyond``), over all its
+    calibrations in ``dirs``: their count, the median of their medians [µs], the
+    largest p99 [µs] and its ratio to that calibration's median, and how many
+    timed processes ran side by side. One warning per stage with a calibration
+    whose p99/median is above :data:`~qpbench.noise.NOISY_RATIO`, naming the
+    noisiest.
     """
-    from qpbench.bench import noise
+    from statistics import median
 
-    clauses, warnings = [], []
+    from qpbench import noise
+
+    by_stage: dict[str, list[dict]] = {}
     for d in dirs:
-        entries = noise.read_noise(d)
-        for e in entries[-8:]:  # the latest run's stages
-            ratio = float(e["p99"]) / float(e["median"])
-            clause = (
-                f"{e.get('stage', '?')} {e.get('when', '?')}: median "
-                f"{1e6 * float(e['median']):.0f} µs, p99 {1e6 * float(e['p99']):.0f} µs "
-                f"(×{ratio:.2f}; {e.get('side_by_side', 1)} side by side)"
-            )
-            clauses.append(clause)
-            if noise.is_noisy(e):
-                warnings.append(
-                    f"**Noisy run:** the noise-floor workload's p99 was ×{ratio:.1f} its median "
-                    f"({e.get('stage', '?')}, {e.get('when', '?')}; the threshold is "
-                    f"×{noise.NOISY_RATIO:g}): runtimes of that stage are not reliable to "
-                    "better than that factor."
-                )
-    if not clauses:
+        for e in noise.read_noise(d):
+            by_stage.setdefault(str(e.get("stage", "?")), []).append(e)
+    if not by_stage:
         return "not measured (results written before the noise floor was recorded)", []
+    clauses, warnings = [], []
+    for stage, entries in by_stage.items():
+        worst = max(entries, key=lambda e: float(e["p99"]) / float(e["median"]))
+        ratio = float(worst["p99"]) / float(worst["median"])
+        side = max(int(e.get("side_by_side", 1) or 1) for e in entries)
+        clauses.append(
+            f"{stage} ({len(entries)} calibrations, {side} side by side): median "
+            f"{1e6 * median(float(e['median']) for e in entries):.0f} µs, p99 up to "
+            f"{1e6 * float(worst['p99']):.0f} µs (×{ratio:.2f})"
+        )
+        noisy = [e for e in entries if noise.is_noisy(e)]
+        if noisy:
+            warnings.append(
+                f"**Noisy run:** {len(noisy)} of the {len(entries)} noise-floor calibrations "
+                f"of the `{stage}` stage had a p99 above ×{noise.NOISY_RATIO:g} their median "
+                f"(the worst ×{ratio:.1f}, {worst.get('when', '?')} the stage): its runtimes "
+                "are not reliable to better than that factor."
+            )
     return "; ".join(clauses), warnings
 
 
@@ -69,13 +79,12 @@ def section_header(
     dirs: Sequence[Path],
     shift: float,
     glance: str = "",
-    out: Path | None = None,
 ) -> str:
     """Title, the ``glance`` section (Markdown, may be empty), run facts, versions and
     input files with their sha256; ``shift`` in s.
 
-    The git state ignores changes under ``out`` (the report directory) and ``dirs``
-    (the results directories), which the run that made the report writes itself.
+    The git state is that of the code (:func:`~qpbench.versions.git_commit`), as in
+    every run record: the report and results folders do not count.
     """
     noise_text, noise_warnings = describe_noise(dirs)
     facts = pd.DataFrame(
@@ -84,7 +93,7 @@ def section_header(
                 dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
                 cpu_info(),
                 f"{platform.system()} {platform.release()}",
-                git_commit([*dirs, *([out] if out is not None else [])]),
+                git_commit(),
                 describe_runs(dirs),
                 noise_text,
                 ", ".join(f"`{d}`" for d in dirs),
@@ -102,7 +111,9 @@ def section_header(
             "shift of geometric means",
         ],
     )
-    versions = pd.DataFrame({"version": package_versions()})
+    versions = pd.DataFrame(
+        {"version": package_versions([*VERSIONED_PACKAGES, *solver_packages()])}
+    )
     files = pd.DataFrame(inputs.files, columns=["file", "sha256"]).drop_duplicates()
     parts = [
         "# qpbench report\n",

@@ -119,7 +119,8 @@ def read_record(path: Path) -> pd.DataFrame:
     if missing:
         raise ReportError(f"{path}: closed-loop record lacks columns {missing}")
     if "fallback" in record:
-        record["fallback"] = record["fallback"].fillna("").astype(str)
+        # an all-empty column reads as float NaN: cast before filling (pandas 4 will not)
+        record["fallback"] = record["fallback"].astype(object).fillna("").astype(str)
     return record
 
 
@@ -130,6 +131,8 @@ def _read_results(folder: Path, inputs: Inputs) -> pd.DataFrame | None:
         return None
     try:
         df = load_results(folder)
+    except QPBenchError as exc:  # names the file already
+        raise ReportError(str(exc)) from exc
     except Exception as exc:  # pyarrow raises many types on a corrupt file
         raise ReportError(f"{folder}: unreadable results table: {exc}") from exc
     missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
@@ -176,6 +179,10 @@ def _read_loop(folder: Path, inputs: Inputs) -> pd.DataFrame | None:
         for col in ("scenario", "config", "status"):
             if col not in table.columns:
                 raise ReportError(f"{path}: loop summary lacks column {col!r}")
+        for col in ("msre", "recovery_time", "time_median"):
+            numeric = pd.api.types.is_numeric_dtype(table[col]) if col in table else True
+            if len(table) and not numeric:
+                raise ReportError(f"{path}: loop summary column {col!r} is not numeric")
         inputs.files.append((str(path), sha256_file(path)))
         return table
     table = _summary_from_records(folder)

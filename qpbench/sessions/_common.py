@@ -18,6 +18,7 @@ import scipy.sparse as spa
 from qpsolvers import Problem, Solution
 
 from qpbench.sessions.base import SessionError, SessionTiming, WarmStart
+from qpbench.sessions.warm_start import all_finite
 
 logger = logging.getLogger(__name__)
 
@@ -147,6 +148,111 @@ class Pattern:
         return spa.csc_matrix((values, self.rows.copy(), self.indptr.copy()), shape=self.shape)
 
 
+def same_bits(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    """Whether two vectors are bit for bit the same (the same object, or a copy).
+
+    A byte comparison: about 1 µs on the 588 multipliers of an experiment step,
+    against 6 for ``np.array_equal``; it is what "the warm start is the last
+    result" means.
+    """
+    if a is b:
+        return True
+    if a is None or b is None:
+        return False
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+def unchanged(new: Any, old: Any) -> bool:
+    """Whether ``new`` holds the same values as ``old``: the same object, or equal arrays.
+
+    A loop that builds its constant blocks once hands the same object at every
+    step (the identity test is free); instances read from files are compared
+    once per step (a constraint block of the experiment's QP: about 20 µs).
+    """
+    if new is old:
+        return True
+    if new is None or old is None:
+        return False
+    if spa.issparse(new) or spa.issparse(old):
+        if not (spa.issparse(new) and spa.issparse(old)) or new.shape != old.shape:
+            return False
+        return (new != old).nnz == 0
+    return bool(np.shape(new) == np.shape(old) and np.array_equal(new, old))
+
+
+def changed_indices(new: np.ndarray, old: np.ndarray | None) -> np.ndarray | None:
+    """Indices where ``new`` differs from ``old`` (all of them without ``old``); None: none."""
+    if old is None or old.shape != new.shape:
+        return np.arange(new.size)
+    idx = np.flatnonzero(new != old)
+    return idx if idx.size else None
+
+
+class Gather:
+    """The values of a matrix at a :class:`Pattern`, by indices precomputed once.
+
+    A dense matrix is gathered by flat indices (``ravel()[flat]``); a CSC matrix
+    with the sparsity structure of the template (same ``indptr`` and
+    ``indices``) by positions in its ``data``. Anything else, or a pattern that
+    does not hold every entry of the matrix, goes through the checked
+    :meth:`Pattern.values`.
+
+    Parameters
+    ----------
+    pattern
+        The pattern to gather at.
+    template
+        A matrix of the chain (the first problem's), dense or sparse.
+    upper
+        Only the upper triangle counts (OSQP's and Clarabel's P).
+    """
+
+    def __init__(self, pattern: Pattern, template: Any, upper: bool = False) -> None:
+        self.pattern = pattern
+        self.upper = upper
+        self._flat: np.ndarray | None = None
+        self._data_pos: np.ndarray | None = None
+        self._indptr: np.ndarray | None = None
+        self._indices: np.ndarray | None = None
+        if spa.issparse(template):
+            csc = spa.csc_matrix(template)
+            if csc.has_canonical_format:
+                self._indptr, self._indices = csc.indptr.copy(), csc.indices.copy()
+                # position of each pattern entry in csc.data
+                cols = np.repeat(np.arange(csc.shape[1]), np.diff(csc.indptr))
+                keys = cols.astype(np.int64) * csc.shape[0] + csc.indices
+                want = pattern.cols * csc.shape[0] + pattern.rows
+                pos = np.searchsorted(keys, want)
+                ok = pos < keys.size
+                ok[ok] = keys[pos[ok]] == want[ok]
+                outside = keys.size - int(np.count_nonzero(ok))
+                if bool(np.all(ok)) and (upper or outside == 0):
+                    self._data_pos = pos
+        elif pattern.complete:
+            self._flat = pattern.rows * pattern.shape[1] + pattern.cols
+
+    def __call__(self, matrix: Any) -> np.ndarray:
+        """Entries of ``matrix`` at the pattern, in CSC order."""
+        if (
+            self._flat is not None
+            and isinstance(matrix, np.ndarray)
+            and matrix.shape == self.pattern.shape
+            and matrix.dtype == np.float64
+        ):
+            return np.ravel(matrix).take(self._flat)
+        if (
+            self._data_pos is not None
+            and spa.issparse(matrix)
+            and matrix.format == "csc"
+            and np.array_equal(matrix.indptr, self._indptr)
+            and np.array_equal(matrix.indices, self._indices)
+        ):
+            # same structure: every stored entry is in the pattern (with ``upper``,
+            # those below the diagonal are not read)
+            return matrix.data.take(self._data_pos)
+        return self.pattern.values(matrix, upper=self.upper)
+
+
 def constraint_patterns(
     A: Any, G: Any
 ) -> tuple[Pattern | None, Pattern | None, list[tuple[Pattern, int]], int]:
@@ -195,8 +301,10 @@ def warm_parts(
     def fit(v: np.ndarray | None, size: int) -> np.ndarray | None:
         if v is None:
             return None
-        v = np.asarray(v, dtype=float).reshape(-1)
-        return v if v.size == size and bool(np.all(np.isfinite(v))) else None
+        v = np.asarray(v, dtype=float)
+        if v.ndim != 1:
+            v = v.reshape(-1)  # a 1-D array stays the same object (sessions test identity)
+        return v if v.size == size and all_finite(v) else None
 
     return (
         fit(warm.x, shape.n),

@@ -17,6 +17,13 @@ mid        1e-6           absolute tol ε, relative 0   1e-6
 high       1e-9           absolute tol ε, relative 0   1e-9
 ========== ============== ============================ ==================
 
+Beyond these anchors, ``tuned`` is a level read from a settings file
+(:mod:`qpbench.solvers.settings_file`, written by ``qpbench tune``): the
+``high`` tolerance plus per-solver options (:attr:`SettingsLevel.solver_options`);
+it and ``qpbench tune``'s candidates are registered per process
+(:func:`register_level`). What is set beyond the rule is listed in
+:mod:`qpbench.solvers.rule`.
+
 Per-solver mapping of ε (names checked against qpsolvers 4.13 and each
 solver's documentation; same choices as qpbenchmark's ``SolverSettings``):
 
@@ -59,8 +66,10 @@ the others are stopped by killing the worker process.
 
 from __future__ import annotations
 
+import importlib
 import logging
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -87,6 +96,10 @@ class SettingsLevel:
     name: str
     eps_abs: float | None
     success_tol: float
+    #: Per solver, options given on top of the tolerance (the ``tuned`` level's).
+    solver_options: Mapping[str, Mapping[str, Any]] = field(
+        default_factory=dict, hash=False, compare=False
+    )
 
 
 LEVELS: dict[str, SettingsLevel] = {
@@ -95,6 +108,37 @@ LEVELS: dict[str, SettingsLevel] = {
     "mid": SettingsLevel("mid", 1e-6, 1e-6),
     "high": SettingsLevel("high", 1e-9, 1e-9),
 }
+
+#: Name of the level read from a settings file written by ``qpbench tune``.
+TUNED = "tuned"
+#: Prefix of the candidate levels ``qpbench tune`` runs (``tune:<solver>:<params>``).
+TUNE_PREFIX = "tune:"
+#: Levels beyond the anchors, registered at run time (:func:`register_level`).
+EXTRA_LEVELS: dict[str, SettingsLevel] = {}
+
+
+def register_level(*levels: SettingsLevel) -> None:
+    """Make ``levels`` known to :func:`get_level` in this process (idempotent)."""
+    for level in levels:
+        EXTRA_LEVELS[level.name] = level
+
+
+def get_level(name: str) -> SettingsLevel:
+    """The level called ``name``: an anchor of :data:`LEVELS` or a registered one.
+
+    Raises
+    ------
+    KeyError
+        If no such level is known in this process.
+    """
+    if name in LEVELS:
+        return LEVELS[name]
+    return EXTRA_LEVELS[name]
+
+
+def is_level_name(name: str) -> bool:
+    """Whether a results row may carry ``name`` as its level (anchors, tuned, candidates)."""
+    return name in LEVELS or name in EXTRA_LEVELS or name == TUNED or name.startswith(TUNE_PREFIX)
 
 
 def _eps_abs_rel(eps: float) -> dict[str, Any]:
@@ -245,6 +289,22 @@ class SolverInfo:
     base_options
         Options given at every level, ``default`` included. They only switch
         on the solver's own timers (proxqp and piqp measure nothing otherwise).
+    solve
+        ``"module:function"``, a qpsolvers-style solve function that
+        :func:`qpbench.solvers.register_solvers` adds to qpsolvers under ``name``
+        (None: qpsolvers has the solver already).
+    session
+        ``"module:Class"``, the session adapter of a native workspace (None: the
+        adapter in :data:`qpbench.sessions.registry.OPENERS`, else a generic one).
+    color, marker
+        Matplotlib colour and marker in every figure (None: the palette's in
+        :mod:`qpbench.report.figures.style`, else a grey by name).
+    package
+        Distribution whose version the manifests and the report record (None: the
+        solver's package is listed there already).
+    loop
+        Whether ``qpbench loop`` gets the configs ``<name>`` (and ``<name>-sparse``)
+        at the solver's defaults (the neural solvers have their own configs).
     """
 
     name: str
@@ -257,6 +317,12 @@ class SolverInfo:
     time_limit_option: str | None = None
     formulations: tuple[str, ...] = ("condensed",)
     optional: bool = False
+    solve: str | None = None
+    session: str | None = None
+    color: str | None = None
+    marker: str | None = None
+    package: str | None = None
+    loop: bool = True
 
     def settings(self, level: SettingsLevel, time_limit: float | None = None) -> dict[str, Any]:
         """Keyword options for this solver at a settings level.
@@ -273,6 +339,7 @@ class SolverInfo:
             options[self.time_limit_option] = time_limit
         if level.eps_abs is not None:
             options.update(self.options(level.eps_abs))
+        options.update(level.solver_options.get(self.name, {}))
         return options
 
 
@@ -287,6 +354,8 @@ SOLVERS: dict[str, SolverInfo] = {
             solver_time=_attribute("solve_time"),  # its own timer, without setup
             iterations=_extras_key("iterations"),
             time_limit_option="time_limit",
+            solve="qpbench.solvers.rnn:rnn_solve_problem",
+            loop=False,  # its loop configs: rnn-realtime, rnn-converged
         ),
         SolverInfo(
             "dnn",
@@ -295,6 +364,8 @@ SOLVERS: dict[str, SolverInfo] = {
             solver_time=_attribute("solve_time"),  # its own timer, without setup
             iterations=_extras_key("iterations"),
             time_limit_option="time_limit",
+            solve="qpbench.solvers.dnn:dnn_solve_problem",
+            loop=False,  # its loop configs: dnn-realtime-*, dnn-converged
         ),
         SolverInfo(
             "osqp",
@@ -389,10 +460,41 @@ SOLVERS: dict[str, SolverInfo] = {
 }
 
 
+#: Environment variable: comma-separated modules imported with this one, each adding
+#: solvers with :func:`add_solver` (a solver kept outside the package, or a test's).
+SOLVER_MODULES_ENV = "QPBENCH_SOLVER_MODULES"
+
+
+def add_solver(info: SolverInfo) -> None:
+    """Add (or replace) a solver: its settings, solve function, session, colour and
+    loop config all come from ``info``. A permanent solver is an entry of
+    :data:`SOLVERS` instead."""
+    SOLVERS[info.name] = info
+
+
+def _import_solver_modules() -> None:
+    for module in filter(None, os.environ.get(SOLVER_MODULES_ENV, "").split(",")):
+        importlib.import_module(module.strip())
+
+
+_import_solver_modules()
+
+
 #: What ``qpbench solve`` runs without ``--solvers``: the solvers that need no extra.
 DEFAULT_SOLVERS: tuple[str, ...] = tuple(
     name for name, info in SOLVERS.items() if not info.optional
 )
+
+
+def solver_packages() -> list[str]:
+    """The distributions of the solvers that name one (:attr:`SolverInfo.package`)."""
+    return [info.package for info in SOLVERS.values() if info.package]
+
+
+def load_target(target: str) -> Any:
+    """The object named by ``"module:attribute"``."""
+    module, _, attribute = target.partition(":")
+    return getattr(importlib.import_module(module), attribute)
 
 
 def runs_on(name: str, formulation: str) -> bool:
