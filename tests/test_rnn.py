@@ -11,6 +11,7 @@ import scipy.sparse as spa
 
 from qpbench.solvers import register_solvers, rnn_solve_problem
 from qpbench.solvers.reference import solve_reference
+from qpbench.solvers.rnn import DEFAULT_MAX_ITER, RNNSettings, RNNWorkspace, check_settings
 
 from .solver_fixtures import (
     degenerate_qp,
@@ -120,6 +121,15 @@ def test_sparse_input_and_limits() -> None:
     assert not short.found and short.extras["status"] == "max_iter"
     timed = rnn_solve_problem(dense, time_limit=10.0)
     assert timed.found
+
+
+def test_time_limit_binds_instead_of_the_default_cap() -> None:
+    assert RNNSettings.from_kwargs({}).max_iter == DEFAULT_MAX_ITER
+    timed = RNNSettings.from_kwargs({"time_limit": 1.0})
+    assert timed.max_iter is not None and timed.max_iter > 10**9
+    assert RNNSettings.from_kwargs({"time_limit": 1.0, "max_iter": 7}).max_iter == 7
+    realtime = RNNSettings.from_kwargs({"time_limit": 1.0, "mode": "realtime"})
+    assert realtime.max_iter == DEFAULT_MAX_ITER
 
 
 def test_infeasible() -> None:
@@ -273,3 +283,23 @@ def test_factor_cache_never_stale(box: bool) -> None:
     solve(pb)
     pb.P[0, 1] = pb.P[1, 0] = -0.0
     _same_solution(solve(pb), _fresh(pb))
+
+
+def test_workspace_matches_plain_calls_across_sizes() -> None:
+    """A workspace (a session's) gives the plain call's result, also when the sizes change."""
+    workspace = RNNWorkspace({"eps_abs": 1e-9, "reuse_factors": True})
+    for problem in (random_qp(12, 2, 15, seed=1), random_qp(12, 2, 15, seed=2),
+                    random_qp(8, 1, 9, box=False, seed=3)):  # fmt: skip
+        plain = rnn_solve_problem(problem, eps_abs=1e-9)
+        kept = workspace.solve(problem)
+        assert kept.found and kept.extras["iterations"] == plain.extras["iterations"]
+        np.testing.assert_array_equal(kept.x, plain.x)
+        again = workspace.solve(problem, kept.x, (kept.y, kept.z, kept.z_box))
+        assert again.found and again.extras["iterations"] == 0
+
+
+def test_checked_settings_are_shared_and_warm_arrays_kept_apart() -> None:
+    z = np.ones(3)
+    st, warm = check_settings({"eps_abs": 1e-6, "init_z": z})
+    assert warm[1] is z and warm[0] is None and st.eps_abs == 1e-6
+    assert check_settings({"eps_abs": 1e-6})[0] is st

@@ -121,6 +121,7 @@ from ._rnn_kernel import (
     INFO_REG_S,
     INFO_SIZE,
     INFO_STATUS,
+    PHASE1_ITERS,
     ST_CONVERGED,
     ST_DUAL_INFEASIBLE,
     ST_MAX_ITER,
@@ -142,12 +143,12 @@ _CACHE_SIZE = 8
 _CACHE: dict[tuple[int, int, int], tuple[np.ndarray, ...]] = {}
 
 
-def _factor_cache(qp: DenseQP, reuse: bool) -> tuple[np.ndarray, ...]:
+def _factor_cache(qp: DenseQP) -> tuple[np.ndarray, ...]:
     """The kernel's factor cache for the problem's sizes (a small LRU).
 
     Within one call the factors are always reused across Newton iterations.
-    Across calls only with ``reuse``: otherwise every entry is marked invalid
-    first, so that a call is as stateless as any other solver's.
+    Across calls only with ``reuse``: otherwise :func:`solve_dense` marks every
+    entry invalid first, so that a call is as stateless as any other solver's.
 
     The kernel validates every cached factor against a bitwise copy of the
     data it came from, so sharing one cache between problems of the same size
@@ -160,8 +161,6 @@ def _factor_cache(qp: DenseQP, reuse: bool) -> tuple[np.ndarray, ...]:
         cache = new_cache(*key)
         if len(_CACHE) >= _CACHE_SIZE:
             del _CACHE[next(iter(_CACHE))]
-    elif not reuse:
-        invalidate_cache(cache)
     _CACHE[key] = cache
     return cache
 
@@ -180,6 +179,12 @@ _STATUS = {
     ST_DUAL_INFEASIBLE: "dual_infeasible",
 }
 _TIME_LIMIT = -1  # status code of a converged-mode solve cut by time_limit
+#: Iteration limit of a solve without a time limit (and of real-time mode):
+#: Newton steps, far more than the RHC QPs need (a few to 30).
+DEFAULT_MAX_ITER = 200
+#: Iteration limit of a converged-mode solve with a time limit and no
+#: ``max_iter``: effectively none, the time limit binds.
+_UNCAPPED = 2**62
 
 
 @dataclass
@@ -194,7 +199,9 @@ class RNNSettings:
     eps_rel : relative tolerance; the tolerance used is
         ``eps_abs + eps_rel·max(1, ‖q‖∞, ‖b‖∞, ‖h‖∞)``.
     max_iter : iteration limit (Newton steps in converged mode, per sub-interval
-        in real-time mode).
+        in real-time mode). None (default): :data:`DEFAULT_MAX_ITER` without a
+        time limit; with ``time_limit`` in converged mode, none (the time
+        limit binds, as for the solvers that have one).
     time_limit : wall-time limit in s (converged mode), None for none.
     gamma : γ of (14), 1/s.
     kappa : κ of the activation Υ.
@@ -227,7 +234,7 @@ class RNNSettings:
     mode: str = "converged"
     eps_abs: float = 1e-9
     eps_rel: float = 0.0
-    max_iter: int = 200
+    max_iter: int | None = None
     time_limit: float | None = None
     gamma: float = 100.0
     kappa: float = 3.0
@@ -263,7 +270,35 @@ class RNNSettings:
             )
         if not 0.0 < st.eta < 1.0:
             raise qpsolvers.ParamError(f"rnn: eta must be in (0, 1), got {st.eta}")
+        if st.max_iter is None:
+            timed = st.time_limit is not None and st.mode == "converged"
+            st.max_iter = _UNCAPPED if timed else DEFAULT_MAX_ITER
         return st
+
+
+_WARM_KEYS = ("init_y", "init_z", "init_z_box")
+_SETTINGS_CACHE: dict[tuple, RNNSettings] = {}
+
+
+def check_settings(kwargs: dict[str, Any]) -> tuple[RNNSettings, tuple[Any, Any, Any]]:
+    """Checked settings without their warm-start arrays, and those arrays.
+
+    The settings of a call are checked once per distinct set of (hashable)
+    values and shared between the calls that pass the same ones; the returned
+    object must not be modified.
+    """
+    warm = (kwargs.get("init_y"), kwargs.get("init_z"), kwargs.get("init_z_box"))
+    rest = {k: v for k, v in kwargs.items() if k not in _WARM_KEYS}
+    try:
+        key = tuple(sorted(rest.items()))
+        st = _SETTINGS_CACHE.get(key)
+    except TypeError:  # an unhashable value: checked at every call
+        return RNNSettings.from_kwargs(rest), warm
+    if st is None:
+        st = RNNSettings.from_kwargs(rest)
+        if len(_SETTINGS_CACHE) < 256:
+            _SETTINGS_CACHE[key] = st
+    return st, warm
 
 
 def flow_target(e0: np.ndarray, t: float, gamma: float, kappa: float) -> np.ndarray:
@@ -300,17 +335,26 @@ def error_function(
     return np.concatenate([e1, e2, e3])
 
 
+def _start_vector(v: Any, size: int) -> np.ndarray:
+    """A new float64 vector of ``size`` entries from ``v`` (zeros for None)."""
+    if v is None or size == 0:
+        return np.zeros(size)
+    out = np.array(v, dtype=np.float64).reshape(-1)
+    if out.shape[0] != size:
+        raise qpsolvers.ParamError(f"rnn: initial values of shape {np.shape(v)}, need ({size},)")
+    return out
+
+
 def _initial_state(
-    qp: DenseQP, initvals: np.ndarray | None, st: RNNSettings
+    qp: DenseQP, initvals: Any, warm: tuple[Any, Any, Any]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    n, me = qp.n, qp.b.shape[0]
-    x = np.zeros(n)
-    if initvals is not None:
-        x[:] = np.asarray(initvals, dtype=np.float64).reshape(-1)
-    lam = np.zeros(me)
-    if st.init_y is not None and me > 0:
-        lam[:] = np.asarray(st.init_y, dtype=np.float64).reshape(-1)
-    mu = join_duals(qp, st.init_z, st.init_z_box)
+    """``(x, λ, μ)`` to start from (new arrays; non-finite entries set to zero).
+
+    ``warm = (init_y, init_z, init_z_box)`` in qpsolvers' conventions.
+    """
+    x = _start_vector(initvals, qp.n)
+    lam = _start_vector(warm[0], qp.b.shape[0])
+    mu = join_duals(qp, warm[1], warm[2])
     zero_nonfinite(x, lam, mu)
     return x, lam, mu
 
@@ -330,7 +374,12 @@ def _qp_tuple(qp: DenseQP) -> tuple[np.ndarray, ...]:
 
 
 def _run_converged(
-    qp: DenseQP, x: np.ndarray, lam: np.ndarray, mu: np.ndarray, st: RNNSettings
+    qp: DenseQP,
+    x: np.ndarray,
+    lam: np.ndarray,
+    mu: np.ndarray,
+    st: RNNSettings,
+    cache: tuple[np.ndarray, ...],
 ) -> tuple[np.ndarray, np.ndarray]:
     n, me, mi = qp.n, qp.b.shape[0], qp.h.shape[0]
     info = np.zeros(INFO_SIZE)
@@ -347,7 +396,6 @@ def _run_converged(
     else:
         work = qp
         unscale = _unit_scale(n, me, mi)
-    cache = _factor_cache(work, st.reuse_factors)
     data = _qp_tuple(work)
     y = (x, lam, mu)
     ybar = (x.copy(), lam.copy(), mu.copy())
@@ -360,7 +408,7 @@ def _run_converged(
     else:
         start = time.perf_counter()
         deadline = start + st.time_limit
-        chunk = 5
+        chunk = _first_chunk(qp, st.time_limit)
         while True:
             # resumed where it stopped (the kernel carries its whole state
             # over), so the iterates do not depend on the chunks (up to BLAS
@@ -389,6 +437,23 @@ def _run_converged(
     return info, direction
 
 
+#: Pessimistic arithmetic rate for the first chunk of a timed solve [flop/s].
+_FLOP_RATE = 2e8
+
+
+def _first_chunk(qp: DenseQP, time_limit: float) -> int:
+    """Newton steps of a timed solve's first kernel call (5 to 50).
+
+    As many as take at most a tenth of ``time_limit`` at a pessimistic rate
+    (a Cholesky factor of ``P`` and a Schur complement of every row, per
+    step): the RHC QPs then finish in one call, a large problem still checks
+    its time every few steps.
+    """
+    n, m = qp.n, qp.b.shape[0] + qp.h.shape[0]
+    flops = n**3 / 3.0 + n * n * m + n * m * min(m, n) + 1.0
+    return int(min(max(0.1 * time_limit * _FLOP_RATE / flops, 5), PHASE1_ITERS))
+
+
 _UNIT: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray, float]] = {}
 
 
@@ -407,7 +472,12 @@ def _unit_scale(n: int, me: int, mi: int) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 def _run_realtime(
-    qp: DenseQP, x: np.ndarray, lam: np.ndarray, mu: np.ndarray, st: RNNSettings
+    qp: DenseQP,
+    x: np.ndarray,
+    lam: np.ndarray,
+    mu: np.ndarray,
+    st: RNNSettings,
+    cache: tuple[np.ndarray, ...],
 ) -> tuple[np.ndarray, np.ndarray, float, int]:
     n, me = qp.n, qp.b.shape[0]
     mi = qp.h.shape[0]
@@ -419,7 +489,6 @@ def _run_realtime(
     iters = 0
     substeps = 0
     status = ST_CONVERGED
-    cache = _factor_cache(qp, st.reuse_factors)
     while t < st.window * (1.0 - 1e-12):
         dt = min(dt, st.window - t)
         e0 = error_function(qp, x, lam, mu, st.eta)
@@ -465,13 +534,18 @@ _SINGLE_THREAD_NM = 16_384
 
 
 def _run(
-    qp: DenseQP, x: np.ndarray, lam: np.ndarray, mu: np.ndarray, st: RNNSettings
+    qp: DenseQP,
+    x: np.ndarray,
+    lam: np.ndarray,
+    mu: np.ndarray,
+    st: RNNSettings,
+    cache: tuple[np.ndarray, ...],
 ) -> tuple[np.ndarray, np.ndarray, float, int]:
     """Either mode: ``(info, direction, pseudo_time [s], substeps)``."""
     if st.mode == "converged":
-        info, direction = _run_converged(qp, x, lam, mu, st)
+        info, direction = _run_converged(qp, x, lam, mu, st, cache)
         return info, direction, info[INFO_ALPHA_SUM] / (2.0 * st.kappa * st.gamma), 0
-    return _run_realtime(qp, x, lam, mu, st)
+    return _run_realtime(qp, x, lam, mu, st, cache)
 
 
 def rnn_solve_problem(
@@ -511,16 +585,55 @@ def rnn_solve_problem(
         ``realtime`` (real-time window integrated accurately).
     """
     t_start = time.perf_counter()
-    st = RNNSettings.from_kwargs(settings)
+    st, warm = check_settings(settings)
     qp = to_dense(problem)
-    x, lam, mu = _initial_state(qp, initvals, st)
+    cache = _factor_cache(qp)
+    return solve_dense(problem, qp, initvals, warm, st, cache, t_start, verbose)
+
+
+def solve_dense(
+    problem: qpsolvers.Problem,
+    qp: DenseQP,
+    initvals: Any,
+    warm: tuple[Any, Any, Any],
+    st: RNNSettings,
+    cache: tuple[np.ndarray, ...],
+    t_start: float,
+    verbose: bool = False,
+) -> qpsolvers.Solution:
+    """The solve of :func:`rnn_solve_problem` once its inputs are checked.
+
+    For callers that keep the checked parts across calls (a session).
+
+    Parameters
+    ----------
+    problem :
+        The problem the solution is for.
+    qp :
+        Its dense form (:func:`to_dense`).
+    initvals, warm :
+        Initial ``x`` and ``(init_y, init_z, init_z_box)`` (None: zero).
+    st :
+        Checked settings (their ``init_*`` fields are not read).
+    cache :
+        A factor cache of the problem's sizes (:func:`._rnn_kernel.new_cache`);
+        with ``st.reuse_factors`` False it is invalidated first.
+    t_start :
+        ``time.perf_counter()`` at the start of the call [s] (for
+        ``build_time``).
+    verbose :
+        Log a one-line summary at INFO level.
+    """
+    if not st.reuse_factors:
+        invalidate_cache(cache)
+    x, lam, mu = _initial_state(qp, initvals, warm)
     t_build = time.perf_counter()
     m = qp.b.shape[0] + qp.h.shape[0]
     if qp.n >= _SINGLE_THREAD_N or qp.n * m >= _SINGLE_THREAD_NM:
         with single_threaded_blas():
-            info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st)
+            info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st, cache)
     else:
-        info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st)
+        info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st, cache)
     code = int(info[INFO_STATUS])
     status = "time_limit" if code == _TIME_LIMIT else _STATUS[code]
     converged_mode = st.mode == "converged"
@@ -576,3 +689,37 @@ def rnn_solve_problem(
     if verbose:
         logger.info("rnn: %s", sol.extras)
     return sol
+
+
+class RNNWorkspace:
+    """Checked settings and a factor cache kept from one solve to the next.
+
+    What a session holds: :meth:`solve` skips the settings check and the
+    shared cache's lookup of :func:`rnn_solve_problem`, and its factors are
+    this workspace's own (used across calls only with ``reuse_factors``).
+
+    Parameters
+    ----------
+    settings :
+        Keyword settings of :func:`rnn_solve_problem` (``init_*`` ignored).
+    """
+
+    def __init__(self, settings: dict[str, Any]) -> None:
+        self.settings, _ = check_settings(settings)
+        self._cache: tuple[np.ndarray, ...] | None = None
+        self._sizes = (0, 0, 0)
+
+    def solve(
+        self,
+        problem: qpsolvers.Problem,
+        initvals: np.ndarray | None = None,
+        warm: tuple[Any, Any, Any] = (None, None, None),
+    ) -> qpsolvers.Solution:
+        """Solve ``problem`` from ``initvals`` and ``warm = (init_y, init_z, init_z_box)``."""
+        t_start = time.perf_counter()
+        qp = to_dense(problem)
+        sizes = (qp.n, qp.b.shape[0], qp.h.shape[0])
+        if self._cache is None or sizes != self._sizes:
+            self._cache = new_cache(*sizes)
+            self._sizes = sizes
+        return solve_dense(problem, qp, initvals, warm, self.settings, self._cache, t_start)
