@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import signal
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
@@ -105,12 +106,25 @@ def calibrate(worker: Any, out: Path | str, stage: str, when: str, side_by_side:
     return entry
 
 
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
 def _forked_workload(conn: Any, calls: int) -> None:
-    """Child of :func:`calibrate_side_by_side`: time the workload, send the times."""
+    """Child of :func:`calibrate_side_by_side`: time the workload, send the times.
+
+    Forked with SIGINT and SIGTERM blocked (the parent's handlers would raise there):
+    it leaves Ctrl-C to the parent, dies quietly on SIGTERM, then unblocks them.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
     try:
         conn.send(time_workload(calls))
+    except (BrokenPipeError, OSError):
+        os._exit(1)  # the parent is gone
     finally:
         conn.close()
+    os._exit(0)  # no exit handlers inherited from the parent
 
 
 def calibrate_side_by_side(out: Path | str, stage: str, when: str, processes: int) -> None:
@@ -123,13 +137,19 @@ def calibrate_side_by_side(out: Path | str, stage: str, when: str, processes: in
 
     context = multiprocessing.get_context("fork")
     children = []
-    for _ in range(processes):
-        parent_end, child_end = context.Pipe(duplex=False)
-        child = context.Process(target=_forked_workload, args=(child_end, CALLS), daemon=True)
-        child.start()
-        child_end.close()
-        children.append((child, parent_end))
     try:
+        saved = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        try:
+            for _ in range(processes):
+                parent_end, child_end = context.Pipe(duplex=False)
+                child = context.Process(
+                    target=_forked_workload, args=(child_end, CALLS), daemon=True
+                )
+                child.start()
+                child_end.close()
+                children.append((child, parent_end))
+        finally:  # a signal that came meanwhile is delivered here
+            signal.pthread_sigmask(signal.SIG_SETMASK, saved)
         for child, conn in children:
             if conn.poll(60.0):
                 entry = record(out, stage, when, conn.recv(), processes)
@@ -156,8 +176,10 @@ def read_noise(out: Path | str) -> list[dict[str, Any]]:
             entry = json.loads(line)
         except json.JSONDecodeError:
             continue
-        if isinstance(entry, dict) and all(
-            isinstance(entry.get(k), int | float) for k in ("median", "p99")
+        if (
+            isinstance(entry, dict)
+            and all(isinstance(entry.get(k), int | float) for k in ("median", "p99"))
+            and float(entry["median"]) > 0
         ):
             entries.append(entry)
     return entries

@@ -24,6 +24,7 @@ from qpbench import report
 from qpbench.bench import runner
 from qpbench.bench.beyond import BeyondConfig, run_beyond
 from qpbench.errors import EXIT_INTERRUPTED, QPBenchError
+from qpbench.fileio import FolderLock
 from qpbench.instances.dense_sets import DENSE_DIR
 from qpbench.instances.dump import dump_scenario, parse_step_filter
 from qpbench.instances.format import MANIFEST
@@ -315,9 +316,19 @@ def _run_tuned(plan: Plan, folders: list[Path], common: dict[str, Any]) -> runne
 
 
 def run_all(config: AllConfig) -> int:
-    """Run every stage; return the exit status (0, or the first stage's failure)."""
+    """Run every stage; return the exit status (0, or the first stage's failure).
+
+    The whole run holds the results folder (one command at a time into it; the
+    stages' own stores join that lock).
+    """
     if config.out.exists() and not config.out.is_dir():
         raise QPBenchError(f"{config.out}: not a directory")
+    with FolderLock(config.out, "qpbench all", shared=True):
+        return _run_all_locked(config)
+
+
+def _run_all_locked(config: AllConfig) -> int:
+    """:func:`run_all` once the results folder is held."""
     plan, out, report_dir, progress, say = (
         config.plan,
         config.out,

@@ -75,8 +75,6 @@ from qpbench.sessions.warm_start import DEFAULT_WARM_MODE
 
 logger = logging.getLogger(__name__)
 
-#: Starts a chain can have.
-CHAIN_STARTS = ("cold", "warm", "hot")
 #: Instance files read ahead into memory before their timed calls.
 READ_AHEAD = 64
 

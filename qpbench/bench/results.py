@@ -126,8 +126,8 @@ SCHEMA = pa.schema(
 
 _INT_COLUMNS = tuple(f.name for f in SCHEMA if f.type == pa.int64())
 
-#: Start modes of the rows.
-STARTS = ("cold", "warm", "hot")
+#: Start modes of the rows: ``paced`` is a ``hot`` chain whose steps start at the τ ticks.
+STARTS = ("cold", "warm", "hot", "paced")
 
 REQUIRED_COLUMNS = tuple(SCHEMA.names[: SCHEMA.get_field_index("z") + 1])
 

@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -62,7 +63,7 @@ from qpbench import noise
 from qpbench.bench import reference_cache
 from qpbench.bench.chains import ChainStep, ChainTask, StepInit, run_chain
 from qpbench.bench.initvals import dual_options
-from qpbench.bench.results import RESULTS_FILE, ResultsStore
+from qpbench.bench.results import RESULTS_FILE, STARTS, ResultsStore
 from qpbench.bench.rows import Instance as _Instance
 from qpbench.bench.rows import make_row
 from qpbench.bench.worker import (
@@ -167,8 +168,6 @@ def split_list(values: Sequence[str]) -> list[str]:
     return out
 
 
-#: Start modes: ``paced`` is a ``hot`` chain whose steps start at the τ ticks.
-STARTS = ("cold", "warm", "hot", "paced")
 #: Start modes run when none is given.
 DEFAULT_STARTS = ("cold", "warm")
 #: Warm-start modes of the ``hot`` rows.
@@ -427,8 +426,19 @@ def drop_stale_rows(
 
 
 def _reference(
-    worker: Worker, inst: _Instance, problem: Any, out: Path, time_limit: float
+    worker: Worker,
+    inst: _Instance,
+    problem: Any,
+    out: Path,
+    time_limit: float,
+    stop: threading.Event | None = None,
 ) -> reference_cache.CachedReference:
+    """The instance's reference, solved and cached if it is not cached yet.
+
+    A solve cut short because the run is stopping (``stop`` set: the worker was
+    closed under it) raises KeyboardInterrupt and caches nothing, so a rerun solves
+    it again rather than reusing a failure that was never the solver's.
+    """
     cached = reference_cache.load_cached(out, inst.ref.name, inst.sha256, time_limit)
     if cached is not None:
         return cached
@@ -436,6 +446,8 @@ def _reference(
         raw = worker.reference(str(inst.ref.path), time_limit)
         ref = reference_cache.judge(problem, raw)
     except (WorkerDiedError, TaskError) as exc:
+        if stop is not None and stop.is_set():
+            raise KeyboardInterrupt from None
         ref = reference_cache.judge(problem, None, note=f"reference failed: {exc}")
     ref.time_limit = time_limit
     if not ref.accepted:
@@ -444,7 +456,7 @@ def _reference(
     return ref
 
 
-def _find_instances(config: SolveConfig, summary: RunSummary) -> list[discovery.InstanceRef]:
+def find_instances(config: SolveConfig, summary: RunSummary) -> list[discovery.InstanceRef]:
     """The instance files of the run; a duplicate relative name across dump dirs is skipped."""
     refs: list[discovery.InstanceRef] = []
     seen: set[str] = set()
@@ -537,7 +549,7 @@ def run_solve(config: SolveConfig) -> RunSummary:
     if not solvers:
         summary.nothing_to_run = True
         return summary
-    refs = _find_instances(config, summary)
+    refs = find_instances(config, summary)
     out: Path = config.out
     store = ResultsStore(out)
     record_run(out, "qpbench solve")
@@ -605,7 +617,7 @@ def precompute_references(config: SolveConfig) -> int:
     """
     config.validate()
     summary = RunSummary(out=config.out)
-    refs = _find_instances(config, summary)
+    refs = find_instances(config, summary)
     with Worker(warm=False) as worker:
         found = []
         manifests: dict[Path, dict[str, str]] = {}
@@ -657,7 +669,6 @@ def compute_references(
     (``warm``: those load the neural kernels as they start, as ``worker`` did).
     """
     import os
-    import threading
 
     references: dict[str, reference_cache.CachedReference] = {}
     missing: list[tuple[_Instance, Any]] = []
@@ -680,13 +691,13 @@ def compute_references(
                 if not missing or stop.is_set():
                     return
                 inst, problem = missing.pop()
-            ref = _reference(w, inst, problem, config.out, config.reference_time_limit)
+            ref = _reference(w, inst, problem, config.out, config.reference_time_limit, stop)
             with lock:
                 references[inst.ref.name] = ref
 
     extra = [Worker(warm=warm) for _ in range(n_workers - 1)]
-    try:  # not killed on Ctrl-C: a killed reference solve would be cached as a failure
-        drive_workers([worker, *extra], drain, kill=False)
+    try:  # on Ctrl-C a solve cut short is not cached (see _reference)
+        drive_workers([worker, *extra], drain, kill=True)
     finally:
         for w in extra:
             w.close()

@@ -30,7 +30,10 @@ from typing import Any
 
 import pandas as pd
 
-from qpbench.bench.runner import RunSummary, SolveConfig, run_solve
+from qpbench.bench.results import load_results
+from qpbench.bench.runner import RunSummary, SolveConfig, find_instances, run_solve
+from qpbench.errors import QPBenchError
+from qpbench.fileio import FolderLock
 from qpbench.solvers.settings import LEVELS, TUNE_PREFIX, TUNED, SettingsLevel
 from qpbench.solvers.settings_file import write_settings_file
 
@@ -169,48 +172,74 @@ def _params_of(solver: str, name: str) -> dict[str, Any]:
 
 
 def run_tune(config: TuneConfig) -> TuneResult:
-    """Run every candidate on the training steps, choose, write ``OUT/tuned.json``."""
+    """Run every candidate on the training steps, choose, write ``OUT/tuned.json``.
+
+    The whole search holds the ``--out`` folder (one command at a time into it). A
+    candidate run that is interrupted stops the search: nothing is chosen and no
+    file is written (``path`` is None, ``summaries[-1]`` says why); a rerun resumes.
+    Only the rows of this run's training instances are scored, not those of an
+    earlier search into the same folder on other steps.
+
+    Raises
+    ------
+    QPBenchError
+        When no candidate row of these instances exists (no solver could run).
+    """
     config.validate()
     out = config.solve.out
-    summaries = []
-    for solver in config.solvers:
-        cands = candidates(solver)
-        run = replace(
-            config.solve,
-            solvers=(solver,),
-            settings=tuple(c.name for c in cands),
-            starts=("hot",),
-            extra_levels=tuple(c.level for c in cands),
-        )
-        logger.info("tune: %s, %d candidates", solver, len(cands))
-        summaries.append(run_solve(run))
-    rows = pd.read_parquet(Path(out) / "results.parquet")
-    rows = rows[rows["settings"].astype(str).str.startswith(TUNE_PREFIX)]
-    table = score(rows)
-    chosen = {s: p for s in config.solvers if (p := choose(table, s))}
-    level = SettingsLevel(TUNED, BASE.eps_abs, BASE.success_tol, chosen)
-    search = {
-        "command": "qpbench tune",
-        "objective": "median hot runtime over the training steps, among the candidates "
-        "with the most successes at 1e-9",
-        "training": {
-            "dirs": [str(d) for d in config.solve.dirs],
-            "windows": [list(w) for w in config.solve.windows],
-            "max_steps": config.solve.max_steps,
-            "repeats": config.solve.repeats,
-        },
-        "grid": {s: {k: list(v) for k, v in SEARCH[s].items()} for s in config.solvers},
-        "candidates": [
-            {
-                "solver": r.solver,
-                "params": _params_of(r.solver, r.settings),
-                "steps": int(r.steps),
-                "successes": int(r.successes),
-                "median_runtime_ms": round(1e3 * float(r.median_runtime), 4),
-            }
-            for r in table.itertuples()
-        ],
-    }
-    path = Path(out) / "tuned.json"
-    write_settings_file(path, level, search)
-    return TuneResult(level, table, summaries, path)
+    summaries: list[RunSummary] = []
+    with FolderLock(Path(out), "qpbench tune", shared=True):
+        for solver in config.solvers:
+            cands = candidates(solver)
+            run = replace(
+                config.solve,
+                solvers=(solver,),
+                settings=tuple(c.name for c in cands),
+                starts=("hot",),
+                extra_levels=tuple(c.level for c in cands),
+            )
+            logger.info("tune: %s, %d candidates", solver, len(cands))
+            summary = run_solve(run)
+            summaries.append(summary)
+            if summary.interrupted:
+                return TuneResult(SettingsLevel(TUNED, BASE.eps_abs, BASE.success_tol, {}),
+                                  pd.DataFrame(), summaries, None)  # fmt: skip
+        names = {r.name for r in find_instances(config.solve, RunSummary(out=Path(out)))}
+        rows = load_results(out)
+        rows = rows[
+            rows["settings"].astype(str).str.startswith(TUNE_PREFIX)
+            & rows["instance"].isin(names)
+            & rows["solver"].isin(config.solvers)
+        ]
+        if rows.empty:
+            raise QPBenchError(
+                f"qpbench tune: no candidate row on the training steps in {out}: nothing to choose"
+            )
+        table = score(rows)
+        chosen = {s: p for s in config.solvers if (p := choose(table, s))}
+        level = SettingsLevel(TUNED, BASE.eps_abs, BASE.success_tol, chosen)
+        search = {
+            "command": "qpbench tune",
+            "objective": "median hot runtime over the training steps, among the candidates "
+            "with the most successes at 1e-9",
+            "training": {
+                "dirs": [str(d) for d in config.solve.dirs],
+                "windows": [list(w) for w in config.solve.windows],
+                "max_steps": config.solve.max_steps,
+                "repeats": config.solve.repeats,
+            },
+            "grid": {s: {k: list(v) for k, v in SEARCH[s].items()} for s in config.solvers},
+            "candidates": [
+                {
+                    "solver": r.solver,
+                    "params": _params_of(r.solver, r.settings),
+                    "steps": int(r.steps),
+                    "successes": int(r.successes),
+                    "median_runtime_ms": round(1e3 * float(r.median_runtime), 4),
+                }
+                for r in table.itertuples()
+            ],
+        }
+        path = Path(out) / "tuned.json"
+        write_settings_file(path, level, search)
+        return TuneResult(level, table, summaries, path)

@@ -479,10 +479,15 @@ class Worker:
         The parent opens the same files meanwhile; the next task waits for the end
         of the preload. Nothing is timed during it.
         """
+        self._finish_pending()
         self.ensure_started()
         assert self._conn is not None
         self._watchdog[0] = 0.0
-        self._conn.send(("preload", paths))
+        try:
+            self._conn.send(("preload", paths))
+        except OSError:  # the child died meanwhile: the next task restarts it
+            self._kill()
+            return
         self._pending = "reading instance files"
 
     def _finish_pending(self) -> None:

@@ -29,8 +29,10 @@ def parse_settings(items: Sequence[str] | None) -> dict[str, Any]:
         except (ValueError, SyntaxError, MemoryError, RecursionError):
             value = text
         key = key.strip()
-        if _NUMERIC_SETTING.search(key) and not _is_number(value):
-            raise UsageError(f"--set {key}: expected a finite number >= 0, got {text!r}")
+        if _NUMERIC_SETTING.search(key) and not _is_number_or_flag(value):
+            raise UsageError(
+                f"--set {key}: expected a finite number >= 0 (or true/false), got {text!r}"
+            )
         settings[key] = value
     return settings
 
@@ -40,13 +42,11 @@ def parse_settings(items: Sequence[str] | None) -> dict[str, Any]:
 _NUMERIC_SETTING = re.compile(r"(eps|tol|iter|time|limit|rho|sigma|alpha|gamma|lambda|step)", re.I)
 
 
-def _is_number(value: Any) -> bool:
-    return (
-        isinstance(value, int | float)
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-        and value >= 0
-    )
+def _is_number_or_flag(value: Any) -> bool:
+    """A finite number >= 0, or a boolean (``adaptive_rho=false`` is an on/off switch)."""
+    if isinstance(value, bool):
+        return True
+    return isinstance(value, int | float) and math.isfinite(value) and value >= 0
 
 
 #: The largest number of seconds an option takes (about 11.6 days): beyond, a
@@ -111,17 +111,6 @@ def int_up_to(maximum: int) -> Callable[[str], int]:
 MAX_WORKERS = 256
 #: The most passes ``--repeats`` makes over each chain.
 MAX_REPEATS = 1000
-
-
-def nonnegative_int(text: str) -> int:
-    """argparse type: an integer, 0 <= value <= :data:`MAX_COUNT`."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if not 0 <= value <= MAX_COUNT:
-        raise argparse.ArgumentTypeError(f"expected a whole number in 0..{MAX_COUNT}, got {value}")
-    return value
 
 
 def unique(option: str, values: Sequence[Any], command: str = "qpbench") -> list[Any]:

@@ -7,7 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from qpbench.cli.cluster_options import add_cluster_arguments, cluster_session
-from qpbench.cli.common import add_time_limit_option, positive_int
+from qpbench.cli.common import MAX_REPEATS, add_time_limit_option, int_up_to
 
 
 def _window(text: str) -> tuple[str, int, int]:
@@ -45,7 +45,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="SCENARIO:A-B",
         help="training steps A..B of a scenario (others: every step)",
     )
-    p.add_argument("--repeats", type=positive_int, default=1, metavar="R")
+    p.add_argument("--repeats", type=int_up_to(MAX_REPEATS), default=1, metavar="R")
     p.add_argument("--out", type=Path, default=Path("tune"), help="results directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_time_limit_option(p, TUNE_TIME_LIMIT, "solver call (a candidate that slow has lost)")
@@ -72,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
         result = run_tune(
             replace(config, solve=replace(solve, cluster=address, workers=args.workers))
         )
+    if result.path is None:  # interrupted: nothing chosen, nothing written
+        return result.summaries[-1].exit_status if result.summaries else 130
     for solver in config.solvers:
         chosen = result.level.solver_options.get(solver) or "defaults"
         print(f"{solver}: {chosen}")

@@ -19,6 +19,7 @@ import pandas as pd
 
 from qpbench.bench.beyond_results import (
     BEYOND_DIR,
+    OLD_RESULTS_FILE,
     RESULTS_FILE,
     read_meta,
     read_results,
@@ -139,6 +140,9 @@ def find_results(dirs: Sequence[Path]) -> Path | None:
         path = Path(d) / BEYOND_DIR / RESULTS_FILE
         if path.is_file():
             return path
+        old = Path(d) / BEYOND_DIR / OLD_RESULTS_FILE
+        if old.is_file():
+            logger.warning("%s: from an older qpbench, not read (rerun qpbench beyond)", old)
     return None
 
 

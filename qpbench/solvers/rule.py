@@ -71,6 +71,13 @@ EXTRA_OPTIONS: tuple[ExtraOption, ...] = (
         "with casadi's 1e8 HPIPM stalls before 1e-9 on the unbounded velocity states",
     ),
     ExtraOption(
+        "osqp",
+        "update_settings(rho = its configured value) after each update",
+        "hot sessions",
+        "each step starts from the configured ρ, as a cold call does: a kept adapted ρ "
+        "took 825 iterations per step on the sparse form (9) of experiment against 275",
+    ),
+    ExtraOption(
         "clarabel",
         "presolve_enable = False, input_sparse_dropzeros = False",
         "hot sessions",

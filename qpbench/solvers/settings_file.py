@@ -26,7 +26,7 @@ from typing import Any
 
 from qpbench.errors import QPBenchError
 from qpbench.fileio import write_atomic
-from qpbench.solvers.settings import SOLVERS, TUNED, SettingsLevel
+from qpbench.solvers.settings import LEVELS, SOLVERS, TUNED, SettingsLevel
 
 logger = logging.getLogger(__name__)
 
@@ -58,6 +58,10 @@ def read_settings_file(path: Path) -> SettingsLevel:
     name = data.get("level", TUNED)
     if not isinstance(name, str) or not name:
         raise SettingsFileError(f"{path}: field 'level' must be a non-empty string")
+    if name in LEVELS:  # its options would be silently ignored for the anchor's
+        raise SettingsFileError(
+            f"{path}: field 'level' must not be an anchor level ({', '.join(LEVELS)})"
+        )
     tol = data.get("tolerance")
     if not isinstance(tol, int | float) or not (0 < tol < 1 and math.isfinite(tol)):
         raise SettingsFileError(f"{path}: field 'tolerance' must be a number in (0, 1)")
