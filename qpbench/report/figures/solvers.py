@@ -296,7 +296,10 @@ def profile_figure(
     nc = min(columns, len(pairs))
     nr = -(-len(pairs) // nc)
     solvers = sorted(df["solver"].unique())
-    fig = new_figure(3.6 * nc + 2.0, max(2.6 * nr + 0.7, legend_height(len(solvers) + 3)))
+    # at least 7.5 in wide: over a single panel, the centred title would reach into
+    # the legend column on the right
+    width = max(3.6 * nc + 2.0, 7.5)
+    fig = new_figure(width, max(2.6 * nr + 0.7, legend_height(len(solvers) + 3)))
     axes = fig.subplots(nr, nc, sharex=True, sharey=True, squeeze=False).ravel()
     finite = df.loc[df["success"], "runtime"].dropna()
     lo = max(float(finite.min()) / 2 if len(finite) else 1e-5, 1e-7)
