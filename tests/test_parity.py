@@ -57,6 +57,10 @@ def hangs(problem, initvals=None, verbose=False, **options):
 def kills(problem, initvals=None, verbose=False, **options):
     os.kill(os.getpid(), signal.SIGKILL)
 
+def slow(problem, initvals=None, verbose=False, **options):
+    time.sleep(0.3)  # past a 0.2 s limit, but it returns
+    return solve_function["quadprog"](problem)
+
 def counts(problem, initvals=None, verbose=False, **options):
     CALLS["n"] += 1
     solution = solve_function["quadprog"](problem)
@@ -157,6 +161,27 @@ def test_no_warm_up_and_repeats_are_passes(tmp_path: Path, bad: Path) -> None:
     noise = read_noise(out)
     assert [e["when"] for e in noise] == ["before", "after"]
     assert all(0 < e["median"] <= e["p99"] for e in noise)
+
+
+def test_a_step_past_the_limit_is_not_repeated_but_keeps_its_row(tmp_path: Path, bad: Path) -> None:
+    """Every step of every start has its row, also when it is skipped in later passes."""
+    out = tmp_path / "res"
+    config = SolveConfig(
+        dirs=(SAMPLE,),
+        solvers=(f"slow={bad}:slow",),
+        settings=("default",),
+        starts=("cold", "warm"),
+        repeats=2,
+        time_limit=0.2,
+        out=out,
+        max_steps=FIRST_STEP + 2,
+        progress=False,
+    )
+    summary = run_solve(config)
+    df = load_results(out)
+    assert len(df) == sum(summary.new_rows.values()) == 2 * 2  # 2 steps x (cold, warm)
+    assert set(df.status) == {"timeout"} and (df.n_repeats == 2).all()
+    assert df.runtime.notna().all()  # the one timed call of the first pass
 
 
 def test_a_worker_that_cannot_start_stops_the_run_with_status_1(tmp_path: Path) -> None:

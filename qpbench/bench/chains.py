@@ -377,6 +377,25 @@ def child_chain(
     times: list[list[float]] = [[] for _ in range(n)]
     solver_times: list[list[float]] = [[] for _ in range(n)]
     over: set[int] = set()  # steps past the time limit in an earlier pass: not repeated
+    held: dict[int, tuple] = {}  # what a step gave in the pass where it went over
+
+    def report(i: int, solution: Any, error: Any, setup: Any, native: Any, warm: Any) -> None:
+        """Send step ``i``'s outcome over its passes to the parent (last pass only)."""
+        outcome = SolveOutcome(status="error", runtimes=times[i], error=error)
+        outcome.solver_times = solver_times[i]
+        if solution is not None:
+            extras = solution.extras if isinstance(solution.extras, dict) else {}
+            outcome.found = bool(solution.found)
+            outcome.status = "solved" if outcome.found else "not_solved"
+            if extras.get("status") == "error" and "error" in extras:
+                outcome.status, outcome.error = "error", str(extras["error"])
+            outcome.iterations = info.iterations(solution)
+            _fill(outcome, solution)
+        if i in over:
+            outcome.status = "timeout"
+        reopens = getattr(runner, "reopens", 0)
+        conn.send(("steps", [ChainStep(i, outcome, setup, native, warm, reopens)]))
+
     try:
         for p in range(task.passes):
             last = p == task.passes - 1
@@ -390,6 +409,10 @@ def child_chain(
                 for j, (problem, meta) in enumerate(loaded):
                     i = chunk + j
                     if i in over and task.start != "hot":
+                        # past the limit in an earlier pass: not run again, but its
+                        # row is still reported in the last pass, from that pass
+                        if last:
+                            report(i, *held[i])
                         continue
                     pacer.wait(i)
                     elapsed, solution, error, setup, native, warm = runner.step(
@@ -403,22 +426,9 @@ def child_chain(
                             solver_times[i].append(solver_time)
                     if elapsed is not None and elapsed > task.time_limit:
                         over.add(i)
-                    if not last:
-                        continue
-                    outcome = SolveOutcome(status="error", runtimes=times[i], error=error)
-                    outcome.solver_times = solver_times[i]
-                    if solution is not None:
-                        extras = solution.extras if isinstance(solution.extras, dict) else {}
-                        outcome.found = bool(solution.found)
-                        outcome.status = "solved" if outcome.found else "not_solved"
-                        if extras.get("status") == "error" and "error" in extras:
-                            outcome.status, outcome.error = "error", str(extras["error"])
-                        outcome.iterations = info.iterations(solution)
-                        _fill(outcome, solution)
-                    if i in over:
-                        outcome.status = "timeout"
-                    reopens = getattr(runner, "reopens", 0)
-                    conn.send(("steps", [ChainStep(i, outcome, setup, native, warm, reopens)]))
+                        held[i] = (solution, error, setup, native, warm)
+                    if last:
+                        report(i, solution, error, setup, native, warm)
     finally:
         runner.close()
     return {"reopens": getattr(runner, "reopens", 0)}
