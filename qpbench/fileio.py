@@ -7,6 +7,7 @@ import errno
 import fcntl
 import hashlib
 import os
+import time
 from pathlib import Path
 
 
@@ -143,6 +144,20 @@ class FolderBusyError(OSError):
         self.holder = holder
 
 
+def _read_holder(fd: int, wait: float = 0.5) -> str:
+    """The holder line of a lock file whose ``flock`` another process holds.
+
+    The holder writes its line just after it takes the lock, so a file read in
+    between is still empty: it is read again for up to ``wait`` seconds.
+    """
+    deadline = time.monotonic() + wait
+    while True:
+        holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip()
+        if holder or time.monotonic() > deadline:
+            return holder
+        time.sleep(0.01)
+
+
 class FolderLock:
     """An exclusive lock on an output folder: ``FOLDER/.lock``, held with ``flock``.
 
@@ -182,7 +197,7 @@ class FolderLock:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip()
+            holder = _read_holder(fd)
             os.close(fd)
             raise FolderBusyError(self.folder, holder) from None
         except BaseException:
