@@ -15,7 +15,9 @@ import os
 import random
 import re
 import signal
+import subprocess
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -401,20 +403,32 @@ def test_sigterm_and_sigint_at_any_moment_incl_the_end_give_130(tmp_path: Path) 
     _signal_at_random(["scenarios"], (signal.SIGTERM, signal.SIGINT), 1)
 
 
+KILL, TERM = signal.SIGKILL, signal.SIGTERM
+
+
+def _killed_at_random(
+    argv: list[str], rng: random.Random, delay: tuple[float, float], *signals: int
+) -> Iterator[subprocess.Popen]:
+    """Run the command once per signal, send it the signal after a random delay [s]
+    (SIGKILL to its whole process group), check it ended quietly and left no
+    process behind, and yield each finished process."""
+    for sig in signals:
+        proc = popen(*argv)
+        time.sleep(rng.uniform(*delay))
+        if proc.poll() is None:
+            os.killpg(proc.pid, sig) if sig == KILL else os.kill(proc.pid, sig)
+        _, err = finish(proc)
+        assert "Traceback" not in err, err
+        if sig == TERM:
+            assert proc.returncode in (EXIT_INTERRUPTED, 0), err
+        wait_for(lambda p=proc: session_members(p.pid) == [], 10)
+        yield proc
+
+
 def test_export_killed_at_random_moments_leaves_a_true_manifest(tmp_path: Path) -> None:
     dump, out = make_dump(tmp_path / "d", steps=40), tmp_path / "e"
     argv = ["export", str(dump), "--format", "mat", "--out", str(out), "--jobs", "2"]
-    rng = random.Random(3)
-    for sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGKILL):
-        proc = popen(*argv)
-        time.sleep(rng.uniform(0.3, 2.0))
-        if proc.poll() is None:
-            os.killpg(proc.pid, sig) if sig == signal.SIGKILL else os.kill(proc.pid, sig)
-        _, err = finish(proc)
-        assert "Traceback" not in err, err
-        if sig == signal.SIGTERM:
-            assert proc.returncode in (EXIT_INTERRUPTED, 0), err
-        wait_for(lambda p=proc: session_members(p.pid) == [], 10)
+    for proc in _killed_at_random(argv, random.Random(3), (0.3, 2.0), KILL, TERM, KILL):
         if (out / "manifest.json").exists() and proc.returncode != -signal.SIGKILL:
             _manifest_matches_disk(out, "mat")
     proc = popen(*argv)
@@ -428,17 +442,8 @@ def test_beyond_killed_at_random_moments_resumes_without_duplicates(tmp_path: Pa
     out = tmp_path / "r"
     argv = ["beyond", "--only", "HS21", "TAME", "QPTEST", "HS35", "--solvers", "daqp",
             "quadprog", "--levels", "low", "high", "--out", str(out), "--no-progress"]  # fmt: skip
-    rng = random.Random(4)
-    for sig in (signal.SIGKILL, signal.SIGTERM):
-        proc = popen(*argv)
-        time.sleep(rng.uniform(1.0, 4.0))
-        if proc.poll() is None:
-            os.killpg(proc.pid, sig) if sig == signal.SIGKILL else os.kill(proc.pid, sig)
-        _, err = finish(proc)
-        assert "Traceback" not in err, err
-        if sig == signal.SIGTERM:
-            assert proc.returncode in (EXIT_INTERRUPTED, 0), err
-        wait_for(lambda p=proc: session_members(p.pid) == [], 10)
+    for _ in _killed_at_random(argv, random.Random(4), (1.0, 4.0), KILL, TERM):
+        pass
     proc = popen(*argv)
     _, err = finish(proc)
     assert proc.returncode == 0, err

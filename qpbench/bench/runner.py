@@ -618,16 +618,26 @@ def precompute_references(config: SolveConfig) -> int:
     config.validate()
     summary = RunSummary(out=config.out)
     refs = find_instances(config, summary)
+    found, _ = _open_all(refs, None, config.tau)  # bad files: named by the run using them
     with Worker(warm=False) as worker:
-        found = []
-        manifests: dict[Path, dict[str, str]] = {}
-        for r in refs:
-            try:
-                found.append(_open(r, manifests, None, config.tau))
-            except InstanceError:
-                continue  # named by the run that uses it
         compute_references(worker, found, config, warm=False)
     return len(found)
+
+
+def _open_all(
+    refs: list[discovery.InstanceRef], cache: InstanceCache | None, tau: float | None
+) -> tuple[list[tuple[_Instance, Any]], list[tuple[str, str]]]:
+    """Each instance of ``refs`` opened (:func:`_open`), and the (name, reason) of
+    those that could not be."""
+    manifests: dict[Path, dict[str, str] | InstanceError] = {}
+    found: list[tuple[_Instance, Any]] = []
+    invalid: list[tuple[str, str]] = []
+    for r in refs:
+        try:
+            found.append(_open(r, manifests, cache, tau))
+        except InstanceError as exc:
+            invalid.append((r.name, exc.reason))
+    return found, invalid
 
 
 def open_instances(
@@ -638,14 +648,10 @@ def open_instances(
     summary: RunSummary,
 ) -> Opened:
     """Read, validate and find the reference of each instance; invalid files are named."""
-    manifests: dict[Path, dict[str, str] | InstanceError] = {}
-    found: list[tuple[_Instance, Any]] = []
-    for r in refs:
-        try:
-            found.append(_open(r, manifests, cache, config.tau))
-        except InstanceError as exc:
-            summary.invalid.append((r.name, exc.reason))
-            logger.warning("skipped %s: %s", r.name, exc.reason)
+    found, invalid = _open_all(refs, cache, config.tau)
+    for name, reason in invalid:
+        summary.invalid.append((name, reason))
+        logger.warning("skipped %s: %s", name, reason)
     references = compute_references(worker, found, config)
     opened: Opened = {}
     for inst, _ in found:
