@@ -146,3 +146,50 @@ def test_failures_show_as_limit_not_as_the_limit_value(frame: pd.DataFrame) -> N
     text = section_mpc(pd.concat([frame, crashed], ignore_index=True))
     line = next(x for x in text.splitlines() if x.startswith("| crashy"))
     assert ">limit" in line and f"| {1e3 * LIMIT:.3g} " not in line
+
+
+def test_strongest_peer_pools_the_families_at_each_tau() -> None:
+    from qpbench.report.answer import FOCUS, peer_sentences, peers_by_tau
+
+    rows = []
+    # at τ = 10 ms, two families: "steady" never late on either, "spiky" misses on b
+    for family in ("a", "b"):
+        rows += _rows("steady", "hot", [0.004] * 10, scenario=family, native=True)
+        spiky = [0.001] * 10
+        if family == "b":
+            spiky[2] = 0.02
+        rows += _rows("spiky", "hot", spiky, scenario=family, native=True)
+        rows += _rows(FOCUS, "hot", [0.0001] * 10, scenario=family, native=True)
+    # "only_a" is not run on b: it is no candidate for τ = 10 ms
+    rows += _rows("only_a", "hot", [0.0001] * 10, scenario="a", native=True)
+    df = pd.DataFrame(rows)
+    table = peers_by_tau(mpc_best(df), {"a": TAU, "b": TAU})
+    assert list(table["solver"]) == ["steady", "spiky"]  # FOCUS and only_a left out
+    assert table.iloc[0]["steps"] == 20 and table.iloc[1]["misses"] == 1
+    (sentence,) = peer_sentences(df)
+    assert sentence.startswith("τ = 10 ms (`a`, `b`): **steady**, no deadline missed in 20")
+    assert "next spiky, 1 of 20 deadlines missed" in sentence
+
+
+def test_tuning_search_table_names_kept_defaults() -> None:
+    from qpbench.bench.tune import DEFAULTS
+    from qpbench.report.tuned import search_table
+
+    search = {
+        "candidates": [
+            {"solver": "osqp", "params": DEFAULTS["osqp"], "steps": 4, "successes": 4,
+             "median_runtime_ms": 2.0},
+            {"solver": "osqp", "params": {"rho": 1.0}, "steps": 4, "successes": 3,
+             "median_runtime_ms": 1.0},
+            {"solver": "piqp", "params": DEFAULTS["piqp"], "steps": 4, "successes": 4,
+             "median_runtime_ms": 2.0},
+            {"solver": "piqp", "params": {"rho_init": 1e-4}, "steps": 4, "successes": 4,
+             "median_runtime_ms": 1.0},
+        ]
+    }  # fmt: skip
+    table = search_table(search, {"piqp": {"rho_init": 1e-4}}).set_index("solver")
+    # the less reliable candidate is not "best", however fast
+    assert table.loc["osqp", "best: median [ms]"] == "2"
+    assert table.loc["osqp", "chosen"] == "defaults kept"
+    assert table.loc["piqp", "chosen"] == "rho_init = 0.0001"
+    assert table.loc["piqp", "defaults: success"] == "4/4"

@@ -6,7 +6,8 @@ fewest deadline misses at the family's sampling interval τ (success ≥
 :data:`~qpbench.report.stats.MIN_SUCCESS`, then the lowest p99 step time), its misses
 and worst step, and the runner-up; then one sentence on the RNN against the best
 other solver. The ranking is :func:`~qpbench.report.mpc.mpc_best`; the details
-follow in the report.
+follow in the report. Then the strongest peer (best solver other than the RNN) at
+each τ, pooled over the families sampled at that τ, with what tuning did for it.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from qpbench.report.levels import level_order, level_tolerances
 from qpbench.report.markdown import eps_text
 from qpbench.report.mpc import HEADLINE_LEVEL, deadline_stats, mpc_best
 from qpbench.report.stats import MIN_SUCCESS, family_key
+from qpbench.report.tuned import searched_solvers, tuned_options
+from qpbench.solvers.settings import TUNED
 
 logger = logging.getLogger(__name__)
 
@@ -103,6 +106,96 @@ def family_sentences(df: pd.DataFrame) -> tuple[list[str], str]:
     return sentences, focus_text
 
 
+def peers_by_tau(ranked: pd.DataFrame, families: dict[str, float]) -> pd.DataFrame:
+    """Per τ, the solvers other than :data:`FOCUS` that are eligible on every family at τ.
+
+    ``ranked`` is :func:`~qpbench.report.mpc.mpc_best` (eligible rows only);
+    ``families`` maps each family with hot rows to its τ [s]. Pooled over those
+    families: ``misses`` and ``steps`` summed, ``p99`` and ``worst`` [s] the largest
+    of the families'. Ordered per τ by miss share, then p99, then name.
+    """
+    out = []
+    for tau in sorted({t for t in families.values() if not math.isnan(t)}):
+        at_tau = sorted((f for f, t in families.items() if t == tau), key=family_key)
+        rows = ranked[ranked["scenario"].isin(at_tau) & (ranked["solver"] != FOCUS)]
+        for solver, mine in rows.groupby("solver"):
+            if set(mine["scenario"]) != set(at_tau):
+                continue  # not eligible on one of the families sampled at τ
+            out.append(
+                {
+                    "tau": tau,
+                    "families": at_tau,
+                    "solver": solver,
+                    "misses": float(mine["misses"].sum()),
+                    "steps": int(mine["steps"].sum()),
+                    "p99": float(mine["p99"].max()),
+                    "worst": float(mine["worst"].max()),
+                }
+            )
+    table = pd.DataFrame(out)
+    if table.empty:
+        return table
+    table["miss_share"] = table["misses"] / table["steps"]
+    return table.sort_values(["tau", "miss_share", "p99", "solver"]).reset_index(drop=True)
+
+
+def _tuning_text(solver: str, hot: pd.DataFrame) -> str:
+    """What ``qpbench tune`` did for ``solver``, with its held-out deadline misses."""
+    base = solver.removesuffix("-sparse")
+    chosen = tuned_options()
+    if base in chosen and solver == base:
+        tuned = hot[(hot["solver"] == solver) & (hot["settings"] == TUNED)]
+        opts = ", ".join(f"{k} = {v}" for k, v in chosen[base].items())
+        if tuned.empty:
+            return f"tuned options ({opts}) not run here"
+        same = hot[
+            (hot["solver"] == solver)
+            & (hot["settings"] == HEADLINE_LEVEL)
+            & hot["instance"].isin(tuned["instance"])
+        ]
+        t_stats = deadline_stats(tuned)
+        h_stats = deadline_stats(same)
+        if t_stats.empty or h_stats.empty:
+            return f"tuned options ({opts})"
+        t_miss, h_miss = t_stats["misses"].sum(), h_stats["misses"].sum()
+        return (
+            f"tuned ({opts}): {int(t_miss)} misses on {len(tuned)} held-out steps, "
+            f"against {int(h_miss)} at its defaults on the same steps"
+        )
+    if base in searched_solvers():
+        return (
+            "`qpbench tune` kept its defaults (no candidate as reliable and faster "
+            "on the training steps)"
+        )
+    return "not searched by `qpbench tune` (its options are tolerances and limits)"
+
+
+def peer_sentences(df: pd.DataFrame) -> list[str]:
+    """One sentence per τ: the strongest peer there, the next one and its tuning."""
+    hot = df[df["start"] == "hot"] if "start" in df else df.iloc[:0]
+    if hot.empty:
+        return []
+    levels = level_order(hot)
+    level = HEADLINE_LEVEL if HEADLINE_LEVEL in levels else levels[-1]
+    stats = deadline_stats(hot)
+    stats = stats[stats["settings"] == level]
+    families = {f: float(r["tau"].max()) for f, r in stats.groupby("scenario")}
+    table = peers_by_tau(mpc_best(hot, level), families)
+    sentences = []
+    for tau, rows in table.groupby("tau", sort=True):
+        first = rows.iloc[0]
+        names = ", ".join(f"`{f}`" for f in first["families"])
+        text = (
+            f"τ = {_ms(tau)} ({names}): **{first['solver']}**, {_misses(first)}, "
+            f"p99 step {_ms(first['p99'])}"
+        )
+        if len(rows) > 1:
+            second = rows.iloc[1]
+            text += f"; next {second['solver']}, {_misses(second)}"
+        sentences.append(text + f"; {_tuning_text(str(first['solver']), hot)}.")
+    return sentences
+
+
 def section_answer(df: pd.DataFrame | None) -> str:
     """The opening section (Markdown)."""
     parts = ["## Which solver for a τ loop\n"]
@@ -120,4 +213,14 @@ def section_answer(df: pd.DataFrame | None) -> str:
     parts.append("\n".join(f"- {s}" for s in sentences) + "\n")
     if focus:
         parts.append(focus + "\n")
+    peers = peer_sentences(df)
+    if peers:
+        parts.append(
+            "**Strongest peer at each τ** (the best solver other than the RNN, by the "
+            "same ranking, its steps pooled over the families sampled at that τ; every "
+            "session runs its solver as the solver's documentation recommends for a "
+            "sequence of QPs, checked against native loops by "
+            "`problems/bench_native_loops.py`):\n"
+        )
+        parts.append("\n".join(f"- {s}" for s in peers) + "\n")
     return "\n".join(parts)

@@ -8,15 +8,28 @@ the instances where it has ``tuned`` rows.
 
 from __future__ import annotations
 
+import json
 import logging
+from pathlib import Path
 
 import pandas as pd
 
+from qpbench.bench.tune import DEFAULTS, MARGIN
 from qpbench.report.markdown import markdown_table
 from qpbench.solvers.settings import TUNED
 from qpbench.solvers.settings_file import DEFAULT_TUNED_FILE, SettingsFileError, read_settings_file
 
 logger = logging.getLogger(__name__)
+
+
+def tuned_options() -> dict[str, dict]:
+    """The options of ``problems/tuned.json`` per solver (``{}`` if it cannot be read)."""
+    return _params()
+
+
+def searched_solvers() -> set[str]:
+    """The solvers ``qpbench tune`` searched for ``problems/tuned.json``."""
+    return {str(c.get("solver")) for c in _search().get("candidates", []) if isinstance(c, dict)}
 
 
 def _params() -> dict[str, dict]:
@@ -26,6 +39,65 @@ def _params() -> dict[str, dict]:
         }
     except SettingsFileError:
         return {}
+
+
+def _search(path: Path = DEFAULT_TUNED_FILE) -> dict:
+    """The ``search`` record of the settings file (``{}`` if absent or unreadable)."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    search = data.get("search") if isinstance(data, dict) else None
+    return search if isinstance(search, dict) else {}
+
+
+def search_table(search: dict, chosen: dict[str, dict]) -> pd.DataFrame:
+    """Per searched solver, on the training steps: its defaults against its best candidate.
+
+    From the candidates ``qpbench tune`` recorded (steps, successes and median hot
+    runtime of each): the defaults' candidate is the one whose options are the
+    defaults of :data:`qpbench.bench.tune.DEFAULTS`; "best" is the most successes,
+    then the smallest median. ``chosen`` is the file's options per solver (a solver
+    absent from it kept its defaults).
+    """
+    rows = []
+    candidates = [c for c in search.get("candidates", []) if isinstance(c, dict)]
+    for solver in sorted({str(c.get("solver")) for c in candidates}):
+        mine = [c for c in candidates if c.get("solver") == solver]
+        try:
+            best = min(mine, key=lambda c: (-int(c["successes"]), float(c["median_runtime_ms"])))
+        except (KeyError, TypeError, ValueError):
+            continue
+        default = next((c for c in mine if c.get("params") == DEFAULTS.get(solver)), None)
+        rows.append(
+            {
+                "solver": solver,
+                "candidates": len(mine),
+                "defaults: success": _share(default),
+                "defaults: median [ms]": _median(default),
+                "best: options": _options(best.get("params")),
+                "best: success": _share(best),
+                "best: median [ms]": _median(best),
+                "chosen": _options(chosen[solver]) if solver in chosen else "defaults kept",
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def _share(c: dict | None) -> str:
+    if not c:
+        return "—"
+    return f"{int(c['successes'])}/{int(c['steps'])}"
+
+
+def _median(c: dict | None) -> str:
+    return "—" if not c else f"{float(c['median_runtime_ms']):.3g}"
+
+
+def _options(params: object) -> str:
+    if not isinstance(params, dict):
+        return "—"
+    return ", ".join(f"{k} = {v}" for k, v in params.items()) or "defaults"
 
 
 def tuned_table(df: pd.DataFrame) -> pd.DataFrame:
@@ -94,6 +166,26 @@ def section_tuned(df: pd.DataFrame | None) -> str | None:
             "Fastest at 100 % success among the tuned solvers, default or tuned: "
             + "; ".join(fastest)
             + ".",
+            "",
+        ]
+    search = _search()
+    searched = search_table(search, params)
+    if len(searched):
+        training = ", ".join(
+            f"{w[0]} {w[1]}-{w[2]}"
+            for w in search.get("training", {}).get("windows", [])
+            if isinstance(w, list) and len(w) == 3
+        )
+        lines += [
+            "The search that chose them, on the training steps"
+            + (f" ({training})" if training else "")
+            + ", hot at ε = 1e-9: each solver's defaults against its best candidate "
+            "(most successes, then the smallest median). A solver keeps its defaults "
+            "unless a candidate is as reliable and at least "
+            f"{100 * MARGIN:.0f} % faster; only the solvers with chosen options have "
+            "`tuned` rows above.",
+            "",
+            markdown_table(searched, "Search on training steps (qpbench tune)", index=False),
             "",
         ]
     return "\n".join(lines)
