@@ -146,3 +146,45 @@ def test_warm_starter_modes_and_size_checks(builder: RHCBuilder) -> None:
     assert WarmStarter("shifted", layout)(None, problem) is None
     with pytest.raises(ValueError):
         WarmStarter("sideways", layout)
+
+
+def _small_qp() -> qpsolvers.Problem:
+    P = np.array([[2.0, 0.5], [0.5, 1.0]])
+    G = np.array([[1.0, 1.0], [-1.0, 0.0]])
+    return qpsolvers.Problem(P, np.array([1.0, -1.0]), G, np.array([0.5, 1.0]),
+                             np.array([[1.0, -1.0]]), np.array([0.1]))  # fmt: skip
+
+
+def test_unshifted_warm_start_names_its_solution_only_when_complete() -> None:
+    from qpbench.sessions.warm_start import warm_from_solution
+
+    problem = _small_qp()
+    solution = qpsolvers.solve_problem(problem, "quadprog")
+    warm = warm_from_solution(solution, problem)
+    assert warm.checked and warm.origin is solution
+    assert warm.x is not solution.x and np.array_equal(warm.x, solution.x)  # a copy
+    solution.y = np.array([np.nan])  # a part dropped: the values are not all there
+    partial = warm_from_solution(solution, problem)
+    assert partial.y is None and partial.origin is None and partial.checked
+
+
+def test_sessions_skip_checks_only_for_checked_warm_starts() -> None:
+    from qpbench.sessions import open_session
+    from qpbench.sessions._common import Shape, from_last_result, warm_parts
+
+    problem = _small_qp()
+    shape = Shape.of(problem)
+    bad = WarmStart(x=np.array([np.nan, 0.0]), z=np.zeros(5))
+    assert warm_parts(bad, shape) == (None, None, None, None)  # unchecked: checked here
+    for solver in ("proxqp", "daqp"):
+        session = open_session(solver, problem, {})
+        first = session.solve(problem)
+        warm = WarmStarter("unshifted")(first, problem)
+        assert from_last_result(warm, first)
+        again = session.solve(problem, warm)  # keeps its own state: the same answer
+        assert np.allclose(again.x, first.x, atol=1e-8)
+        # the same values in a warm start that does not name its origin: compared
+        plain = WarmStart(x=warm.x.copy(), y=warm.y.copy(), z=warm.z.copy())
+        assert not from_last_result(plain, again)
+        assert np.allclose(session.solve(problem, plain).x, first.x, atol=1e-8)
+        session.close()

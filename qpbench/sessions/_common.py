@@ -162,6 +162,17 @@ def same_bits(a: np.ndarray | None, b: np.ndarray | None) -> bool:
     return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
 
 
+def from_last_result(warm: WarmStart | None, last: object) -> bool:
+    """Whether ``warm`` holds, unchanged and complete, the solution object ``last``.
+
+    ``last`` is what the session's previous solve returned; the warm start names
+    its ``origin``. True means the session may keep its own state (its working
+    set, its last iterate) instead of loading the values. False also when the
+    warm start does not say (then compare the values).
+    """
+    return warm is not None and warm.origin is not None and warm.origin is last
+
+
 def unchanged(new: Any, old: Any) -> bool:
     """Whether ``new`` holds the same values as ``old``: the same object, or equal arrays.
 
@@ -294,9 +305,15 @@ def stack_patterns(blocks: list[tuple[Pattern, int]], n: int) -> tuple[Pattern, 
 def warm_parts(
     warm: WarmStart | None, shape: Shape
 ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
-    """``(x, y, z, z_box)`` of a warm start, each dropped if its size does not fit."""
+    """``(x, y, z, z_box)`` of a warm start, each dropped if its size does not fit.
+
+    A ``checked`` warm start (sized for the problem and finite by construction)
+    is taken as it is: its parts are not checked again in the timed call.
+    """
     if warm is None:
         return None, None, None, None
+    if warm.checked:
+        return warm.x, warm.y, warm.z, (warm.z_box if shape.box else None)
 
     def fit(v: np.ndarray | None, size: int) -> np.ndarray | None:
         if v is None:

@@ -50,12 +50,24 @@ class WarmStart:
         Multipliers of ``Gx <= h``, shape ``(n_ineq,)``.
     z_box
         Multipliers of ``lb <= x <= ub``, shape ``(n,)``.
+    checked
+        True when every part is known to fit the problem it is given for and to be
+        finite (as :func:`~qpbench.sessions.warm_start.warm_from_solution` and
+        ``shift`` make them): the session then takes the parts as they are, without
+        checking them again inside its timed call.
+    origin
+        The solution whose values every part holds, unchanged and complete (an
+        unshifted warm start from it); None otherwise. A session whose last result
+        is that very object keeps its own state instead of loading the values (the
+        same test as comparing them bit for bit, at no cost).
     """
 
     x: np.ndarray | None = None
     y: np.ndarray | None = None
     z: np.ndarray | None = None
     z_box: np.ndarray | None = None
+    checked: bool = False
+    origin: object | None = field(default=None, repr=False)
 
 
 @dataclass

@@ -39,6 +39,7 @@ from qpbench.sessions._common import (
     as_dense,
     box_bounds,
     copy_or_none,
+    from_last_result,
     same_bits,
     unchanged,
     warm_parts,
@@ -94,6 +95,7 @@ class DAQPSession(BaseSession):
         self._G = None
         self._fill(problem, constant=False)
         self._last_duals: tuple | None = None
+        self._last_solution: Solution | None = None
         self._model = daqp.Model()
         H = as_dense(problem.P)
         f = np.asarray(problem.q, dtype=float)
@@ -133,10 +135,12 @@ class DAQPSession(BaseSession):
 
     def _is_last_result(self, warm: WarmStart) -> bool:
         """Whether ``warm``'s multipliers are the last solve's (its working set is kept)."""
-        _, _, z0, zb0 = warm_parts(warm, self.shape)
         last = self._last_duals
         if last is None:
             return False
+        if from_last_result(warm, self._last_solution):
+            return True
+        _, _, z0, zb0 = warm_parts(warm, self.shape)
         return all(
             (a is None and (b is None or not b.size)) or (a is not None and same_bits(a, b))
             for a, b in zip((z0, zb0), last, strict=True)
@@ -161,6 +165,7 @@ class DAQPSession(BaseSession):
             solution.z = lam[ms : ms + s.n_ineq]
             solution.y = lam[ms + s.n_ineq :]
         self._last_duals = (solution.z, solution.z_box) if solution.found else None
+        self._last_solution = solution
         solution.extras = {
             "status": int(exitflag),
             "iterations": info.get("iterations"),

@@ -42,7 +42,7 @@ from qpbench.sessions._common import (
     BaseSession,
     as_dense,
     box_bounds,
-    copy_or_none,
+    from_last_result,
     same_bits,
     unchanged,
     warm_parts,
@@ -151,6 +151,7 @@ class ProxQPSession(BaseSession):
         self._G = problem.G
         self._solved_once = False
         self._last: tuple | None = None
+        self._last_solution: Solution | None = None
 
     def _update(self, problem: Problem) -> None:
         # proxsuite's update() acts on the initial guess set at that moment: with
@@ -176,24 +177,28 @@ class ProxQPSession(BaseSession):
             )
             return
         # the rows of G have l = -∞ at every step: not sent again; an RHC chain's
-        # constant G is not copied again
-        kwargs = {
-            "H": as_dense(problem.P),
-            "g": np.asarray(problem.q, dtype=float),
-            "A": as_dense(problem.A),
-            "b": None if problem.b is None else np.asarray(problem.b, dtype=float),
-            "C": None if constant else as_dense(problem.G),
-            "u": None if problem.h is None else np.asarray(problem.h, dtype=float),
-        }
+        # constant G is not sent either (only what is given is updated)
+        kwargs = {"H": as_dense(problem.P), "g": np.asarray(problem.q, dtype=float)}
+        if problem.A is not None:
+            kwargs["A"] = as_dense(problem.A)
+            kwargs["b"] = np.asarray(problem.b, dtype=float)
+        if not constant:
+            kwargs["C"] = as_dense(problem.G)
+        if problem.h is not None:
+            kwargs["u"] = np.asarray(problem.h, dtype=float)
         if self.shape.box:
             kwargs["l_box"], kwargs["u_box"] = box_bounds(problem)
         self._qp.update(**kwargs)
 
-    def _is_last_result(self, x0: np.ndarray, y0: object, z0: object, zb0: object) -> bool:
+    def _is_last_result(
+        self, warm: WarmStart, x0: np.ndarray, y0: object, z0: object, zb0: object
+    ) -> bool:
         """Whether the warm start is exactly the workspace's last result."""
         last = self._last
         if not self._solved_once or last is None:
             return False
+        if from_last_result(warm, self._last_solution):
+            return True
         return all(
             a is None or same_bits(a, b) for a, b in zip((x0, y0, z0, zb0), last, strict=True)
         )
@@ -201,7 +206,7 @@ class ProxQPSession(BaseSession):
     def _solve(self, problem: Problem, warm: WarmStart | None) -> Solution:
         guess = self._proxqp.InitialGuess
         x0, y0, z0, zb0 = warm_parts(warm, self.shape)
-        if x0 is not None and self._is_last_result(x0, y0, z0, zb0):
+        if x0 is not None and self._is_last_result(warm, x0, y0, z0, zb0):
             self._qp.settings.initial_guess = guess.WARM_START_WITH_PREVIOUS_RESULT
             self._qp.solve()
         elif x0 is not None:
@@ -220,15 +225,17 @@ class ProxQPSession(BaseSession):
         res = self._qp.results
         solution = Solution(problem)
         solution.found = res.info.status == self._proxqp.QPSolverOutput.PROXQP_SOLVED
-        solution.x = copy_or_none(res.x)
-        solution.y = copy_or_none(res.y) if self.shape.n_eq else np.empty(0)
-        z = copy_or_none(res.z)
+        solution.x = np.array(res.x)  # views of the workspace: copied
+        solution.y = np.array(res.y) if self.shape.n_eq else np.empty(0)
+        z = np.array(res.z)
         m = self.shape.n_ineq
         if z is not None:
             solution.z = z[:m]
             solution.z_box = z[m:] if self.shape.box else np.empty(0)
         self._last = (solution.x, solution.y, solution.z, solution.z_box)
-        info = SimpleNamespace(**{k: getattr(res.info, k, None) for k in _INFO})
+        self._last_solution = solution
+        res_info = res.info  # each read of res.info makes a new wrapper
+        info = SimpleNamespace(**{k: getattr(res_info, k, None) for k in _INFO})
         solution.extras = {"info": info, "status": str(info.status)}
         return solution
 

@@ -152,12 +152,15 @@ def warm_from_solution(solution: Solution | None, problem: Problem) -> WarmStart
     x = _fit(solution.x, n)
     if x is None:
         return None
+    y = _copy(_fit(solution.y, n_eq)) if n_eq else None
+    z = _copy(_fit(solution.z, n_ineq)) if n_ineq else None
+    z_box = _copy(_fit(getattr(solution, "z_box", None), n)) if box else None
+    complete = (y is not None or not n_eq) and (z is not None or not n_ineq)
+    complete = complete and (z_box is not None or not box)
     return WarmStart(
-        x=x.copy(),
-        y=_copy(_fit(solution.y, n_eq)) if n_eq else None,
-        z=_copy(_fit(solution.z, n_ineq)) if n_ineq else None,
-        z_box=_copy(_fit(getattr(solution, "z_box", None), n)) if box else None,
-    )
+        x=x.copy(), y=y, z=z, z_box=z_box, checked=True,
+        origin=solution if complete else None,
+    )  # fmt: skip
 
 
 def _copy(v: np.ndarray | None) -> np.ndarray | None:
@@ -173,6 +176,7 @@ def shift(warm: WarmStart, layout: HorizonLayout) -> WarmStart:
         z_box=(
             None if warm.z_box is None else shift_vector(warm.z_box, layout.z_box, layout.dual_tail)
         ),
+        checked=warm.checked,  # the same sizes, entries moved: as finite as before
     )
 
 
