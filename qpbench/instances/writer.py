@@ -164,22 +164,30 @@ class InstanceWriter:
         while self._pending and (wait or self._recv.poll()):
             if not self._recv.poll(ANSWER_TIMEOUT):  # never wait forever on a stuck child
                 raise OSError(f"the instance writer did not answer within {ANSWER_TIMEOUT:g} s")
-            try:
-                with _signals_deferred():  # a Ctrl-C in mid-answer would garble the stream
-                    k, name, digest, error, extra = self._recv.recv()
-            except EOFError as exc:
-                self._proc.join(timeout=5)
-                code = self._proc.exitcode
-                raise OSError(f"the instance writer process died (exit code {code})") from exc
-            self._pending -= 1
-            if error:  # a full disk, say: stop the dump, naming the file
-                code, reason, filename = error
-                self.error = OSError(code, reason, filename or str(self.folder / name))
-                raise self.error
-            self._files.append({"name": name, "k": k, "sha256": digest})
-            if extra is not None:
-                self.extra_files.append(extra)
+            # Received and counted at once: a signal held back during the receive is
+            # handled when the block ends, and its KeyboardInterrupt must not fall
+            # between the receive and the count (close() would then wait for an
+            # answer already taken, ANSWER_TIMEOUT long), nor in mid-answer.
+            with _signals_deferred():
+                self._take_answer()
             wait = wait and self._pending >= self._max_pending
+
+    def _take_answer(self) -> None:
+        """Receive one answer of the writer and record it (signals held back by the caller)."""
+        try:
+            k, name, digest, error, extra = self._recv.recv()
+        except EOFError as exc:
+            self._proc.join(timeout=5)
+            code = self._proc.exitcode
+            raise OSError(f"the instance writer process died (exit code {code})") from exc
+        self._pending -= 1
+        if error:  # a full disk, say: stop the dump, naming the file
+            code, reason, filename = error
+            self.error = OSError(code, reason, filename or str(self.folder / name))
+            raise self.error
+        self._files.append({"name": name, "k": k, "sha256": digest})
+        if extra is not None:
+            self.extra_files.append(extra)
 
     def submit(self, k: int, problem: Problem, meta: dict[str, np.ndarray]) -> None:
         """Queue step ``k``'s instance for writing."""
