@@ -193,3 +193,13 @@ def test_tuning_search_table_names_kept_defaults() -> None:
     assert table.loc["osqp", "chosen"] == "defaults kept"
     assert table.loc["piqp", "chosen"] == "rho_init = 0.0001"
     assert table.loc["piqp", "defaults: success"] == "4/4"
+
+
+def test_hot_cold_ratio_is_taken_on_the_common_instances() -> None:
+    from qpbench.report.mpc import start_comparison
+
+    rows = _rows("s", "cold", [0.001] * 4)  # a cold sample of 4 easy steps
+    hot = _rows("s", "hot", [0.001] * 4 + [0.1] * 8, native=True)  # the chain goes on
+    table = start_comparison(pd.DataFrame(rows + hot)).set_index("solver")
+    assert table.loc["s", "median_hot"] == pytest.approx(0.1)  # over all its steps
+    assert table.loc["s", "hot_cold"] == pytest.approx(1.0)  # on the 4 shared steps

@@ -80,13 +80,26 @@ def _misses(rows: pd.DataFrame) -> pd.Series:
     )
 
 
+def _paired_ratio(rows: pd.DataFrame, top: str, bottom: str) -> float:
+    """Median effective runtime of ``top`` over that of ``bottom``, on their common instances."""
+    a = rows[rows["start"] == top].groupby("instance")["effective_runtime"].median()
+    b = rows[rows["start"] == bottom].groupby("instance")["effective_runtime"].median()
+    common = a.index.intersection(b.index)
+    if common.empty:
+        return math.nan
+    low = float(b[common].median())
+    return float(a[common].median()) / low if low > 0 else math.nan
+
+
 def start_comparison(df: pd.DataFrame) -> pd.DataFrame:
     """Per (family, settings, solver): what cold, warm and hot cost and give.
 
     Columns: ``median_<start>`` [s] (effective runtime), ``limit_<start>`` [s]
     (the time limit failures count at), ``success_<start>``
     [fraction], ``x_error_<start>`` (median), ``hot_cold`` (ratio of the hot
-    and cold medians), ``native`` (bool or None), ``setup`` (median session
+    and cold medians over the instances that have both: the hot chain may cover
+    more steps than the cold sample, and other steps cost other times),
+    ``native`` (bool or None), ``setup`` (median session
     setup [s]), ``reopens`` (largest count). Only instances with an accepted
     reference.
     """
@@ -103,8 +116,7 @@ def start_comparison(df: pd.DataFrame) -> pd.DataFrame:
             err = part["x_error"].to_numpy(dtype=float)
             err = err[np.isfinite(err)]
             row[f"x_error_{start}"] = float(np.median(err)) if err.size else math.nan
-        cold, hot = row["median_cold"], row["median_hot"]
-        row["hot_cold"] = hot / cold if cold and cold > 0 else math.nan  # type: ignore[operator]
+        row["hot_cold"] = _paired_ratio(rows, "hot", "cold")
         hot_rows = rows[rows["start"] == "hot"]
         row["native"] = _native(hot_rows)
         setup = hot_rows["setup_time"].dropna() if "setup_time" in hot_rows else pd.Series()
@@ -331,7 +343,9 @@ def section_mpc(df: pd.DataFrame) -> str:
         f"({_warm_modes(df)}). Every start is timed the same way: one call per step, in "
         "step order, no warm-up call; with R passes a step's time is its median over the "
         "passes (a hot time is one update + solve, as a loop pays it). Failures count at "
-        "the time limit. Instances with an accepted reference only.\n",
+        "the time limit. Instances with an accepted reference only. `hot / cold` is "
+        "the ratio of the medians over the instances that have both rows (the hot "
+        "chains cover more steps than the cold sample).\n",
     ]
     if "start" not in df or not (df["start"] == "hot").any():
         parts.append("No `hot` rows in the results: run `qpbench solve --start cold warm hot`.\n")
