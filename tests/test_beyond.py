@@ -228,3 +228,27 @@ def test_run_commands_reads_both_run_json_forms() -> None:
     ]
     assert run_commands({"command": "qpbench beyond --out a"}) == ["qpbench beyond --out a"]
     assert run_commands({}) == []
+
+
+def test_rows_of_a_changed_problem_file_are_computed_again(tmp_path: Path) -> None:
+    import shutil
+
+    problems = tmp_path / "set"
+    problems.mkdir()
+    for name in ("HS21", "TAME"):
+        shutil.copy(DENSE_DIR / f"{name}.mat", problems / f"{name}.mat")
+    config = BeyondConfig(
+        out=tmp_path / "res", problems=problems, levels=("high",), solvers=("daqp",),
+        time_limit=5.0, progress=False,
+    )  # fmt: skip
+    first = run_beyond(config)
+    assert sum(first.new_rows.values()) == 2 and first.stale_rows == 0
+    rows = load_results(tmp_path / "res" / "beyond")
+    digest = hashlib.sha256((problems / "TAME.mat").read_bytes()).hexdigest()
+    assert rows.set_index("instance").loc["maros_meszaros_dense/TAME", "sha256"] == digest
+    # TAME's file now holds another problem (HS21's): its row is stale, HS21's is not
+    shutil.copy(problems / "HS21.mat", problems / "TAME.mat")
+    again = run_beyond(config)
+    assert again.stale_rows == 1 and sum(again.new_rows.values()) == 1
+    assert again.present_rows == 1 and "1 stale rows dropped" in again.line()
+    assert len(load_results(tmp_path / "res" / "beyond")) == 2

@@ -61,7 +61,7 @@ from qpbench.bench.rows import Instance, make_row
 from qpbench.bench.runner import RunSummary, SolverChoice, resolve_solvers, split_list
 from qpbench.bench.worker import SolveTask, Worker, drive_workers
 from qpbench.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, QPBenchError, RunError
-from qpbench.fileio import FolderLock
+from qpbench.fileio import FolderLock, sha256_file
 from qpbench.instances import discovery
 from qpbench.instances.dense_sets import DENSE_DIR, count_constraints, load_dense_set
 from qpbench.solvers.settings import LEVELS, SOLVERS, SettingsLevel, custom_solver_info
@@ -171,6 +171,7 @@ class BeyondSummary:
     skipped_solvers: list[tuple[str, str]] = field(default_factory=list)
     interrupted: bool = False
     nothing_to_run: bool = False
+    stale_rows: int = 0
 
     @property
     def exit_status(self) -> int:
@@ -184,9 +185,15 @@ class BeyondSummary:
         total = sum(self.new_rows.values())
         detail = ", ".join(f"{k} {v}" for k, v in sorted(self.new_rows.items())) or "none"
         status = "interrupted" if self.interrupted else "done"
+        stale = (
+            f", {self.stale_rows} stale rows dropped (problem file changed)"
+            if self.stale_rows
+            else ""
+        )
         return (
             f"qpbench beyond {status} in {self.seconds:.1f} s: {self.problems} problems, "
-            f"{total} new rows ({detail}), {self.present_rows} already present -> {self.path}"
+            f"{total} new rows ({detail}), {self.present_rows} already present{stale} "
+            f"-> {self.path}"
         )
 
 
@@ -215,6 +222,7 @@ class _Problem:
     n_eq: int
     n_ineq: int
     size: int  # n + constraints (count_constraints)
+    sha256: str = ""  # of the .mat file the problem was read from
 
 
 def _problems(config: BeyondConfig) -> list[_Problem]:
@@ -236,9 +244,8 @@ def _problems(config: BeyondConfig) -> list[_Problem]:
             continue
         n_eq = 0 if problem.A is None else int(problem.A.shape[0])
         n_ineq = 0 if problem.G is None else int(problem.G.shape[0])
-        out.append(
-            _Problem(name, Path(config.problems) / f"{name}.mat", problem, n, n_eq, n_ineq, size)
-        )
+        path = Path(config.problems) / f"{name}.mat"
+        out.append(_Problem(name, path, problem, n, n_eq, n_ineq, size, sha256_file(path)))
     unknown = set(config.only) - {name for name, _ in loaded}
     if unknown:
         raise QPBenchError(
@@ -303,7 +310,7 @@ def _instance(p: _Problem) -> Instance:
         dump_dir=p.path.parent,
         formulation="condensed",
     )
-    return Instance(ref=ref, sha256="", n=p.n, n_eq=p.n_eq, n_ineq=p.n_ineq, tau=None)
+    return Instance(ref=ref, sha256=p.sha256, n=p.n, n_eq=p.n_eq, n_ineq=p.n_ineq, tau=None)
 
 
 def _row(p: _Problem, solver: SolverChoice, level: str, task: SolveTask, outcome: Any) -> dict:
@@ -357,6 +364,8 @@ def run_beyond(config: BeyondConfig) -> BeyondSummary:
                 f"not {config.time_limit:g} s; rerun with that --time-limit or another --out"
             )
         record_run(config.out, "qpbench beyond")  # a refused run records nothing
+        # rows computed on another content of a problem file are computed again
+        summary.stale_rows = store.drop_stale({instance_name(p.name): p.sha256 for p in problems})
         earlier = read_meta(folder)
         skipped = {name: reason for name, reason in earlier.get("skipped_solvers") or []}
         skipped.update(summary.skipped_solvers)
