@@ -201,7 +201,9 @@ def to_dense(problem: qpsolvers.Problem) -> DenseQP:
     )
 
 
-def split_duals(qp: DenseQP, mu: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+def split_duals(
+    qp: DenseQP, mu: np.ndarray, copy: bool = True
+) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Map the folded multipliers back to qpsolvers' ``z`` and ``z_box``.
 
     Parameters
@@ -210,6 +212,10 @@ def split_duals(qp: DenseQP, mu: np.ndarray) -> tuple[np.ndarray | None, np.ndar
         The dense form the multipliers belong to.
     mu :
         Multipliers of ``qp.G x ≤ qp.h``, shape (mi,).
+    copy :
+        False: when every row is one of the problem's own ``G`` (no box, no
+        dropped row), ``z`` is ``mu`` itself rather than a copy (for a caller
+        whose ``mu`` is a new array of its own).
 
     Returns
     -------
@@ -219,7 +225,9 @@ def split_duals(qp: DenseQP, mu: np.ndarray) -> tuple[np.ndarray | None, np.ndar
     """
     k = qp.g_rows.shape[0]
     if not qp.has_box and k == qp.n_g == mu.shape[0]:
-        return (mu.copy() if k > 0 else None), None  # every row is one of G's
+        if k == 0:
+            return None, None
+        return (mu.copy() if copy else mu), None  # every row is one of G's
     z = None
     if qp.n_g > 0:
         z = np.zeros(qp.n_g)

@@ -1379,3 +1379,91 @@ def rnn_prox(
         info[INFO_SUB_GRAD0] = info[INFO_GRAD_STEPS]
         inner_tol = max(_INNER_TOL_MIN, min(inner_tol * _INNER_DECREASE, info[INFO_OUTER]))
     info[INFO_INNER_TOL] = inner_tol
+
+
+#: Layout of the ``work`` array of :func:`rnn_converged_call`: ``info``
+#: (``INFO_SIZE`` slots), then the step direction and the proximal centre
+#: ``ȳ``, ``n + me + mi`` entries each.
+WORK_INFO = 0
+WORK_DIR = INFO_SIZE
+
+
+def work_size(n: int, me: int, mi: int) -> int:
+    """Length of the ``work`` array of :func:`rnn_converged_call` for sizes n, me, mi."""
+    return INFO_SIZE + 2 * (n + me + mi)
+
+
+@njit(cache=True)
+def rnn_converged_call(
+    qp: tuple,
+    x: np.ndarray,
+    lam: np.ndarray,
+    mu: np.ndarray,
+    z: np.ndarray,
+    work: np.ndarray,
+    sigma: float,
+    sigma_primal: float,
+    eta: float,
+    tol: float,
+    max_iter: int,
+    first: bool,
+    cache: tuple,
+    unscale: tuple,
+) -> None:
+    """One compiled call of the converged mode: start, :func:`rnn_prox`, ``z = μ₊``.
+
+    The per-call work of :mod:`.rnn` that used to be Python (a numba dispatch
+    with ~40 arrays through nested tuples, several small allocations and
+    copies) in one dispatch with few arguments; the iterates are those of
+    :func:`rnn_prox` called with the same data, bitwise.
+
+    Parameters
+    ----------
+    qp :
+        ``(P, q, A, b, G, h)``, C-contiguous float64.
+    x, lam, mu :
+        The state ``(x, λ, μ)``, updated in place. With ``first`` they hold the
+        initial state (non-finite entries are set to zero here).
+    z :
+        Receives ``μ₊`` (``np.maximum(μ, 0)``, bitwise, NaN kept) of the final state.
+    work :
+        ``work_size(n, me, mi)`` float64 entries: ``info`` (see ``INFO_*``;
+        ``work[:INFO_SIZE]``), the last step direction or certificate, and the
+        proximal centre ``ȳ``. Written with ``first``, carried over otherwise
+        (a solve split into several calls by a time limit resumes).
+    sigma, sigma_primal, eta :
+        As for :func:`rnn_prox` (σ and σ_x in the units of ``P``).
+    tol :
+        Tolerance on the primal and dual residuals and the duality gap.
+    max_iter :
+        Limit on the cumulative Newton steps (``info[INFO_ITERS]``).
+    first :
+        True for the first call of a solve.
+    cache, unscale :
+        As for :func:`rnn_prox`.
+    """
+    n = x.shape[0]
+    me = lam.shape[0]
+    mi = mu.shape[0]
+    k = n + me + mi
+    info = work[:INFO_SIZE]
+    direction = work[WORK_DIR : WORK_DIR + k]
+    c = WORK_DIR + k
+    xb = work[c : c + n]
+    lb = work[c + n : c + n + me]
+    mb = work[c + n + me : c + k]
+    if first:
+        info[:] = 0.0
+        direction[:] = 0.0
+        zero_nonfinite(x, lam, mu)
+        xb[:] = x
+        lb[:] = lam
+        mb[:] = mu
+    rnn_prox(
+        qp, (x, lam, mu), (xb, lb, mb), sigma, sigma_primal, eta, (tol, tol, tol), max_iter,
+        info, direction, cache, unscale,
+    )  # fmt: skip
+    for i in range(mi):
+        v = mu[i]
+        # np.maximum(v, 0.0) exactly: v if v > 0 or NaN, else +0.0 (also for -0.0)
+        z[i] = v if (v > 0.0 or v != v) else 0.0

@@ -128,11 +128,13 @@ from ._rnn_kernel import (
     ST_NONFINITE,
     ST_PRIMAL_INFEASIBLE,
     ST_STALLED,
+    WORK_DIR,
     invalidate_cache,
     new_cache,
     phi_eta,
+    rnn_converged_call,
     rnn_newton,
-    rnn_prox,
+    work_size,
     zero_nonfinite,
 )
 from .certificates import infeasibility_status
@@ -339,10 +341,25 @@ def _start_vector(v: Any, size: int) -> np.ndarray:
     """A new float64 vector of ``size`` entries from ``v`` (zeros for None)."""
     if v is None or size == 0:
         return np.zeros(size)
+    if type(v) is np.ndarray and v.dtype == np.float64 and v.shape == (size,):
+        return v.copy()  # the common case, without np.array's conversion and reshape
     out = np.array(v, dtype=np.float64).reshape(-1)
     if out.shape[0] != size:
         raise qpsolvers.ParamError(f"rnn: initial values of shape {np.shape(v)}, need ({size},)")
     return out
+
+
+def _start_arrays(
+    qp: DenseQP, initvals: Any, warm: tuple[Any, Any, Any]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(x, λ, μ)`` to start from, new arrays (non-finite entries not yet zeroed).
+
+    ``warm = (init_y, init_z, init_z_box)`` in qpsolvers' conventions.
+    """
+    x = _start_vector(initvals, qp.n)
+    lam = _start_vector(warm[0], qp.b.shape[0])
+    mu = join_duals(qp, warm[1], warm[2])
+    return x, lam, mu
 
 
 def _initial_state(
@@ -352,9 +369,7 @@ def _initial_state(
 
     ``warm = (init_y, init_z, init_z_box)`` in qpsolvers' conventions.
     """
-    x = _start_vector(initvals, qp.n)
-    lam = _start_vector(warm[0], qp.b.shape[0])
-    mu = join_duals(qp, warm[1], warm[2])
+    x, lam, mu = _start_arrays(qp, initvals, warm)
     zero_nonfinite(x, lam, mu)
     return x, lam, mu
 
@@ -378,15 +393,25 @@ def _run_converged(
     x: np.ndarray,
     lam: np.ndarray,
     mu: np.ndarray,
+    z: np.ndarray,
+    work: np.ndarray,
     st: RNNSettings,
     cache: tuple[np.ndarray, ...],
-) -> tuple[np.ndarray, np.ndarray]:
-    n, me, mi = qp.n, qp.b.shape[0], qp.h.shape[0]
-    info = np.zeros(INFO_SIZE)
-    direction = np.zeros(n + me + mi)
+    unscale: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None,
+) -> None:
+    """The converged mode: :func:`._rnn_kernel.rnn_converged_call` on ``work``.
+
+    ``(x, λ, μ)`` hold the initial state (not yet cleaned of non-finite
+    entries) and are updated in place; ``z`` receives ``μ₊`` and ``work``
+    (:func:`._rnn_kernel.work_size`) the info array, direction and proximal
+    centre. ``unscale``: the kernel's read-only ones of these sizes, if the
+    caller keeps them (:func:`_unit_scale` otherwise).
+    """
+    n, me = qp.n, qp.b.shape[0]
     tol = _tolerance(qp, st)
     if st.scaling > 0:
-        work, d, e_a, e_g, c = equilibrate(qp, st.scaling)
+        zero_nonfinite(x, lam, mu)  # before scaling, as the unscaled start
+        data_qp, d, e_a, e_g, c = equilibrate(qp, st.scaling)
         x /= d
         lam *= c / e_a
         mu *= c / e_g
@@ -394,47 +419,50 @@ def _run_converged(
         for v in unscale[:3]:
             v.flags.writeable = False  # one compiled signature with the unscaled case
     else:
-        work = qp
-        unscale = _unit_scale(n, me, mi)
-    data = _qp_tuple(work)
-    y = (x, lam, mu)
-    ybar = (x.copy(), lam.copy(), mu.copy())
-    eps = (tol, tol, tol)
+        data_qp = qp
+        if unscale is None:
+            unscale = _unit_scale(n, me, mu.shape[0])
+    data = (data_qp.P, data_qp.q, data_qp.A, data_qp.b, data_qp.G, data_qp.h)
+    sigma, sigma_x, eta = st.sigma, st.sigma_primal, st.eta
     if st.time_limit is None:
-        rnn_prox(
-            data, y, ybar, st.sigma, st.sigma_primal, st.eta, eps, st.max_iter, info,
-            direction, cache, unscale,
-        )  # fmt: skip
+        rnn_converged_call(
+            data, x, lam, mu, z, work, sigma, sigma_x, eta, tol, st.max_iter, True, cache, unscale
+        )
     else:
         start = time.perf_counter()
         deadline = start + st.time_limit
         chunk = _first_chunk(qp, st.time_limit)
+        iters = 0
+        first = True
         while True:
             # resumed where it stopped (the kernel carries its whole state
             # over), so the iterates do not depend on the chunks (up to BLAS
             # round-off), which are sized to about a quarter of the time left
-            budget = min(int(info[INFO_ITERS]) + chunk, st.max_iter)
-            rnn_prox(
-                data, y, ybar, st.sigma, st.sigma_primal, st.eta, eps, budget, info,
-                direction, cache, unscale,
-            )  # fmt: skip
-            if info[INFO_STATUS] != ST_MAX_ITER or info[INFO_ITERS] >= st.max_iter:
+            budget = min(iters + chunk, st.max_iter)
+            rnn_converged_call(
+                data, x, lam, mu, z, work, sigma, sigma_x, eta, tol, budget, first, cache, unscale
+            )
+            first = False
+            iters = int(work[INFO_ITERS])
+            if work[INFO_STATUS] != ST_MAX_ITER or iters >= st.max_iter:
                 break
             now = time.perf_counter()
             if now > deadline:
-                info[INFO_STATUS] = _TIME_LIMIT
+                work[INFO_STATUS] = _TIME_LIMIT
                 break
-            per_iter = (now - start) / max(info[INFO_ITERS], 1.0)
+            per_iter = (now - start) / max(iters, 1.0)
             chunk = int(min(max(0.25 * (deadline - now) / max(per_iter, 1e-9), 5), 10**6))
     if st.scaling > 0:
+        m = n + me + mu.shape[0]
+        direction = work[WORK_DIR : WORK_DIR + m]
         x *= d
         lam *= e_a / c
         mu *= e_g / c
         direction[:n] *= d
         direction[n : n + me] *= e_a
         direction[n + me :] *= e_g
-        info[INFO_OBJ] /= c
-    return info, direction
+        work[INFO_OBJ] /= c
+        np.maximum(mu, 0.0, out=z)
 
 
 #: Pessimistic arithmetic rate for the first chunk of a timed solve [flop/s].
@@ -533,21 +561,6 @@ _SINGLE_THREAD_N = 64
 _SINGLE_THREAD_NM = 16_384
 
 
-def _run(
-    qp: DenseQP,
-    x: np.ndarray,
-    lam: np.ndarray,
-    mu: np.ndarray,
-    st: RNNSettings,
-    cache: tuple[np.ndarray, ...],
-) -> tuple[np.ndarray, np.ndarray, float, int]:
-    """Either mode: ``(info, direction, pseudo_time [s], substeps)``."""
-    if st.mode == "converged":
-        info, direction = _run_converged(qp, x, lam, mu, st, cache)
-        return info, direction, info[INFO_ALPHA_SUM] / (2.0 * st.kappa * st.gamma), 0
-    return _run_realtime(qp, x, lam, mu, st, cache)
-
-
 def rnn_solve_problem(
     problem: qpsolvers.Problem,
     initvals: np.ndarray | None = None,
@@ -600,6 +613,8 @@ def solve_dense(
     cache: tuple[np.ndarray, ...],
     t_start: float,
     verbose: bool = False,
+    work: np.ndarray | None = None,
+    unscale: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None,
 ) -> qpsolvers.Solution:
     """The solve of :func:`rnn_solve_problem` once its inputs are checked.
 
@@ -623,49 +638,107 @@ def solve_dense(
         ``build_time``).
     verbose :
         Log a one-line summary at INFO level.
+    work, unscale :
+        Converged mode: a kernel work array of the problem's sizes
+        (:func:`._rnn_kernel.work_size`; overwritten) and the read-only ones
+        of :func:`_unit_scale`, kept by the caller across calls (None: new
+        ones / the shared ones).
     """
     if not st.reuse_factors:
         invalidate_cache(cache)
+    if st.mode != "converged":
+        return _solve_realtime(problem, qp, initvals, warm, st, cache, t_start, verbose)
+    x, lam, mu = _start_arrays(qp, initvals, warm)
+    n, me, mi = qp.n, lam.shape[0], mu.shape[0]
+    z = np.empty(mi)
+    if work is None or work.shape[0] != INFO_SIZE + 2 * (n + me + mi):
+        work = np.empty(work_size(n, me, mi))
+    t_build = time.perf_counter()
+    if n >= _SINGLE_THREAD_N or n * (me + mi) >= _SINGLE_THREAD_NM:
+        with single_threaded_blas():
+            _run_converged(qp, x, lam, mu, z, work, st, cache, unscale)
+    else:
+        _run_converged(qp, x, lam, mu, z, work, st, cache, unscale)
+    # one conversion of the info slots to Python floats (instead of a float()
+    # of each numpy scalar)
+    info = work[:INFO_SIZE].tolist()
+    code = int(info[INFO_STATUS])
+    status = "time_limit" if code == _TIME_LIMIT else _STATUS[code]
+    # the kernel's final state is the returned state
+    finite = code != ST_NONFINITE and info[INFO_FINITE] == 1.0
+    sol = qpsolvers.Solution(problem)
+    if finite:
+        # residuals (with z = μ₊) and objective of the final state, computed
+        # by the kernel at its last residual evaluation
+        prim, dual, gap, e_inf = info[INFO_PRIM], info[INFO_DUAL], info[INFO_GAP], info[INFO_E_INF]
+        sol.obj = info[INFO_OBJ]
+        sol.x = x
+        sol.y = lam
+        sol.z, sol.z_box = split_duals(qp, z, copy=False)  # z is this call's own array
+    else:
+        status = "nonfinite"
+        prim = dual = gap = e_inf = math.inf
+    sol.found = status == "solved"
+    t_end = time.perf_counter()
+    sol.build_time = t_build - t_start
+    sol.solve_time = t_end - t_build
+    sol.extras = {
+        "status": status,
+        "mode": "converged",
+        "iterations": int(info[INFO_ITERS]),
+        "pseudo_time": info[INFO_ALPHA_SUM] / (2.0 * st.kappa * st.gamma),
+        "e_inf": e_inf,
+        "primal_residual": prim,
+        "dual_residual": dual,
+        "duality_gap": gap,
+        "substeps": 0,
+        "regularization": max(info[INFO_REG_P], info[INFO_REG_S]),
+        "gradient_steps": int(info[INFO_GRAD_STEPS]),
+        "prox_iterations": int(info[INFO_PROX_ITERS]),
+    }
+    if verbose:
+        logger.info("rnn: %s", sol.extras)
+    return sol
+
+
+def _solve_realtime(
+    problem: qpsolvers.Problem,
+    qp: DenseQP,
+    initvals: Any,
+    warm: tuple[Any, Any, Any],
+    st: RNNSettings,
+    cache: tuple[np.ndarray, ...],
+    t_start: float,
+    verbose: bool,
+) -> qpsolvers.Solution:
+    """:func:`solve_dense` in real-time mode (same arguments)."""
     x, lam, mu = _initial_state(qp, initvals, warm)
     t_build = time.perf_counter()
     m = qp.b.shape[0] + qp.h.shape[0]
     if qp.n >= _SINGLE_THREAD_N or qp.n * m >= _SINGLE_THREAD_NM:
         with single_threaded_blas():
-            info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st, cache)
+            info, direction, pseudo_time, substeps = _run_realtime(qp, x, lam, mu, st, cache)
     else:
-        info, direction, pseudo_time, substeps = _run(qp, x, lam, mu, st, cache)
+        info, direction, pseudo_time, substeps = _run_realtime(qp, x, lam, mu, st, cache)
     code = int(info[INFO_STATUS])
-    status = "time_limit" if code == _TIME_LIMIT else _STATUS[code]
-    converged_mode = st.mode == "converged"
-    if not converged_mode and code == ST_CONVERGED:
-        status = "realtime"
-    if converged_mode:
-        # the kernel's final state is the returned state
-        finite = code != ST_NONFINITE and info[INFO_FINITE] == 1.0
-    else:
-        finite = code != ST_NONFINITE and bool(np.isfinite(x.sum() + lam.sum() + mu.sum()))
+    status = "realtime" if code == ST_CONVERGED else _STATUS[code]
+    finite = code != ST_NONFINITE and bool(np.isfinite(x.sum() + lam.sum() + mu.sum()))
     if not finite:
         status = "nonfinite"
-    if not converged_mode and status != "realtime":
-        # the converged mode tests its proximal steps for certificates itself;
+    if status != "realtime":
         # a plain Newton step is no certificate, but the real-time state of
-        # an infeasible problem diverges along one
+        # an infeasible problem diverges along one (the converged mode tests
+        # its proximal steps for certificates itself)
         status = infeasibility_status(qp, x, lam, mu, direction) or status
     sol = qpsolvers.Solution(problem)
-    sol.found = status in ("solved", "realtime")
+    sol.found = status == "realtime"
     if finite:
         z = np.maximum(mu, 0.0)
-        if converged_mode:
-            # residuals (with z = μ₊) and objective of the final
-            # state, computed by the kernel at its last residual evaluation
-            prim, dual, gap = info[INFO_PRIM], info[INFO_DUAL], info[INFO_GAP]
-            sol.obj = float(info[INFO_OBJ])
-        else:
-            prim, dual, gap = residuals(qp, x, lam, z)
-            sol.obj = float(0.5 * x @ qp.P @ x + qp.q @ x)
+        prim, dual, gap = residuals(qp, x, lam, z)
+        sol.obj = float(0.5 * x @ qp.P @ x + qp.q @ x)
         sol.x = x
         sol.y = lam
-        sol.z, sol.z_box = split_duals(qp, z)
+        sol.z, sol.z_box = split_duals(qp, z, copy=False)
         e_inf = float(info[INFO_E_INF])
     else:
         prim = dual = gap = e_inf = math.inf
@@ -692,11 +765,13 @@ def solve_dense(
 
 
 class RNNWorkspace:
-    """Checked settings and a factor cache kept from one solve to the next.
+    """Checked settings, a factor cache and kernel buffers kept from one solve to the next.
 
     What a session holds: :meth:`solve` skips the settings check and the
-    shared cache's lookup of :func:`rnn_solve_problem`, and its factors are
-    this workspace's own (used across calls only with ``reuse_factors``).
+    shared cache's lookup of :func:`rnn_solve_problem`, its factors are this
+    workspace's own (used across calls only with ``reuse_factors``), and the
+    converged mode's work array (info, direction, proximal centre) and
+    read-only unit scaling are allocated once per problem size, not per step.
 
     Parameters
     ----------
@@ -707,6 +782,8 @@ class RNNWorkspace:
     def __init__(self, settings: dict[str, Any]) -> None:
         self.settings, _ = check_settings(settings)
         self._cache: tuple[np.ndarray, ...] | None = None
+        self._work: np.ndarray | None = None
+        self._unscale: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None
         self._sizes = (0, 0, 0)
 
     def solve(
@@ -721,5 +798,10 @@ class RNNWorkspace:
         sizes = (qp.n, qp.b.shape[0], qp.h.shape[0])
         if self._cache is None or sizes != self._sizes:
             self._cache = new_cache(*sizes)
+            self._work = np.empty(work_size(*sizes))
+            self._unscale = _unit_scale(*sizes)
             self._sizes = sizes
-        return solve_dense(problem, qp, initvals, warm, self.settings, self._cache, t_start)
+        return solve_dense(
+            problem, qp, initvals, warm, self.settings, self._cache, t_start,
+            work=self._work, unscale=self._unscale,
+        )  # fmt: skip
