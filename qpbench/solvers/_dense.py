@@ -94,24 +94,63 @@ def _arange(k: int) -> np.ndarray:
     return r
 
 
+_F64 = np.dtype(np.float64)
+_NO_ROWS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _no_rows(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``A`` and ``b`` of no equality rows for ``n`` variables, shared between calls.
+
+    Empty, so nothing can write to them; they stay writeable so that the
+    kernels see the same array types as with the problem's own arrays (a
+    read-only array would be another compiled signature).
+    """
+    r = _NO_ROWS.get(n)
+    if r is None:
+        r = (np.zeros((0, n)), np.zeros(0))
+        if len(_NO_ROWS) < 64:
+            _NO_ROWS[n] = r
+    return r
+
+
 def _to_dense_plain(problem: qpsolvers.Problem) -> DenseQP | None:
     """Fast path of :func:`to_dense`: dense float64 arrays, ``G``, no box.
 
     Returns None when the problem is not of that form (the general path then
-    gives the same result).
+    gives the same result). The checks of :func:`_plain` are written out:
+    this runs once per solve, where a function call per array shows.
     """
     P, q, G, h, A, b = problem.P, problem.q, problem.G, problem.h, problem.A, problem.b
-    if problem.lb is not None or problem.ub is not None or G is None or h is None:
-        return None
-    if not (_plain(P, 2) and _plain(q, 1) and _plain(G, 2) and _plain(h, 1)):
+    nd = np.ndarray
+    if (
+        problem.lb is not None
+        or problem.ub is not None
+        or type(P) is not nd
+        or type(q) is not nd
+        or type(G) is not nd
+        or type(h) is not nd
+        or P.dtype != _F64
+        or q.dtype != _F64
+        or G.dtype != _F64
+        or h.dtype != _F64
+        or q.ndim != 1
+        or h.ndim != 1
+    ):
         return None
     n = q.shape[0]
     mi = h.shape[0]
-    if P.shape != (n, n) or G.shape != (mi, n) or mi == 0 or not _all_below_inf(h):
+    if P.shape != (n, n) or G.shape != (mi, n) or mi == 0:
+        return None
+    if not (
+        P.flags.c_contiguous
+        and q.flags.c_contiguous
+        and G.flags.c_contiguous
+        and h.flags.c_contiguous
+        and _all_below_inf(h)
+    ):
         return None  # (also NaN in h: the general path drops those rows)
     if A is None or b is None:
-        A = np.zeros((0, n))
-        b = np.zeros(0)
+        A, b = _no_rows(n)
     elif not (_plain(A, 2) and _plain(b, 1) and A.shape == (b.shape[0], n)):
         return None
     # positional: P, q, A, b, G, h, g_rows, lb_idx, ub_idx, has_box, n_g

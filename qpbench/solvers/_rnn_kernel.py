@@ -658,7 +658,7 @@ def _residuals(
     n = x.shape[0]
     me = lam.shape[0]
     mi = mu.shape[0]
-    Px[:] = P @ x
+    np.dot(P, x, Px)  # into the buffer: no temporary (the same BLAS call)
     prim = 0.0
     # the gap xᵀPx + qᵀx + bᵀλ + hᵀμ₊ is evaluated as the equal sum of small
     # terms xᵀr_d - λᵀ(Ax - b) + μ₊ᵀ(h - Gx) (r_d the dual residual with μ₊),
@@ -719,12 +719,12 @@ def _residuals(
         for i in range(me):
             outer += r2[i] * r2[i]
             r2[i] -= sigma * (lam[i] - lb[i])
-        phi_eta(s, mu, eta, r3)
+        _phi_eta_rows(s, mu, eta, r3)
         for i in range(mi):
             if live[i]:
                 outer += r3[i] * r3[i]
                 s[i] += sigma * (mu[i] - mb[i])
-    phi_eta(s, mu, eta, r3)
+    _phi_eta_rows(s, mu, eta, r3)
     for j in range(n):
         r1[j] -= t1[j]
         e_inf = max(e_inf, abs(r1[j]))
@@ -1467,3 +1467,23 @@ def rnn_converged_call(
         v = mu[i]
         # np.maximum(v, 0.0) exactly: v if v > 0 or NaN, else +0.0 (also for -0.0)
         z[i] = v if (v > 0.0 or v != v) else 0.0
+
+
+@njit(cache=True)
+def _phi_eta_rows(s: np.ndarray, mu: np.ndarray, eta: float, out: np.ndarray) -> None:
+    """:func:`phi_eta`, bitwise, with a shortcut for the inactive rows.
+
+    At ``μ_i = +0`` and ``0 < s_i < ∞`` (a row with slack and no multiplier:
+    most rows of an RHC QP) ``φ_η(s_i, 0) = +0`` exactly (the formula's
+    ``2 s μ / (s + μ + w)`` and ``s₊ μ₊`` are +0), so its square root and
+    division are skipped. ``μ_i = -0`` and every other case take the formula.
+    """
+    for i in range(s.shape[0]):
+        a = s[i]
+        c = mu[i]
+        if c == 0.0 and 0.0 < a < math.inf and math.copysign(1.0, c) > 0.0:
+            out[i] = 0.0
+            continue
+        w = math.sqrt(a * a + c * c)
+        fb = 2.0 * a * c / (a + c + w) if a + c > 0.0 else a + c - w
+        out[i] = eta * fb + (1.0 - eta) * max(a, 0.0) * max(c, 0.0)

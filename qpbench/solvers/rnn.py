@@ -279,6 +279,7 @@ class RNNSettings:
 
 
 _WARM_KEYS = ("init_y", "init_z", "init_z_box")
+_NO_WARM = (None, None, None)
 _SETTINGS_CACHE: dict[tuple, RNNSettings] = {}
 
 
@@ -289,6 +290,11 @@ def check_settings(kwargs: dict[str, Any]) -> tuple[RNNSettings, tuple[Any, Any,
     values and shared between the calls that pass the same ones; the returned
     object must not be modified.
     """
+    if not kwargs:  # qpsolvers.solve_problem(problem, "rnn") without settings
+        st = _SETTINGS_CACHE.get(())
+        if st is None:
+            st = _SETTINGS_CACHE[()] = RNNSettings.from_kwargs({})
+        return st, _NO_WARM
     warm = (kwargs.get("init_y"), kwargs.get("init_z"), kwargs.get("init_z_box"))
     rest = {k: v for k, v in kwargs.items() if k not in _WARM_KEYS}
     try:
@@ -407,8 +413,8 @@ def _run_converged(
     centre. ``unscale``: the kernel's read-only ones of these sizes, if the
     caller keeps them (:func:`_unit_scale` otherwise).
     """
-    n, me = qp.n, qp.b.shape[0]
-    tol = _tolerance(qp, st)
+    n, me = qp.q.shape[0], qp.b.shape[0]
+    tol = st.eps_abs if st.eps_rel <= 0.0 else _tolerance(qp, st)
     if st.scaling > 0:
         zero_nonfinite(x, lam, mu)  # before scaling, as the unscaled start
         data_qp, d, e_a, e_g, c = equilibrate(qp, st.scaling)
