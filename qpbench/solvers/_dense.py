@@ -285,6 +285,8 @@ def join_duals(qp: DenseQP, z: np.ndarray | None, z_box: np.ndarray | None) -> n
 
     Missing parts are zero; negative parts are clipped to zero.
     """
+    if z is None and z_box is None:
+        return np.zeros(qp.h.shape[0])  # a cold start (np.maximum of zeros is zeros)
     k = qp.g_rows.shape[0]
     if (
         not qp.has_box

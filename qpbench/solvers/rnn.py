@@ -559,6 +559,12 @@ def _run_realtime(
     return info, direction, t, substeps
 
 
+#: The info slots :func:`solve_dense` reads (0 to INFO_PROX_ITERS).
+_INFO_READ = 1 + max(
+    INFO_STATUS, INFO_ITERS, INFO_ALPHA_SUM, INFO_E_INF, INFO_PRIM, INFO_DUAL, INFO_GAP,
+    INFO_REG_P, INFO_REG_S, INFO_GRAD_STEPS, INFO_OBJ, INFO_FINITE, INFO_PROX_ITERS,
+)  # fmt: skip
+
 #: Problems with at least this many variables, or this many entries in
 #: ``[A; G]``, run with one BLAS thread (:mod:`._blas`). Smaller ones (the RHC
 #: QPs, solved in about 0.1 ms) skip the switch, whose few microseconds would
@@ -665,9 +671,9 @@ def solve_dense(
             _run_converged(qp, x, lam, mu, z, work, st, cache, unscale)
     else:
         _run_converged(qp, x, lam, mu, z, work, st, cache, unscale)
-    # one conversion of the info slots to Python floats (instead of a float()
-    # of each numpy scalar)
-    info = work[:INFO_SIZE].tolist()
+    # one conversion of the info slots read here to Python floats (instead of
+    # a float() of each numpy scalar)
+    info = work[:_INFO_READ].tolist()
     code = int(info[INFO_STATUS])
     status = "time_limit" if code == _TIME_LIMIT else _STATUS[code]
     # the kernel's final state is the returned state
