@@ -671,15 +671,17 @@ def _residuals(
         size += abs(x[j] * Px[j]) + abs(x[j] * q[j])
     if me > 0:
         _axpy_rows(A, lam, r1)
-        r2[:] = A @ x - b
+        np.dot(A, x, r2)  # into the buffer (no temporaries), then r2 - b in place
         for i in range(me):
+            r2[i] -= b[i]
             prim = max(prim, abs(r2[i]) * u_a[i])
             gap -= lam[i] * r2[i]
             size += abs(b[i] * lam[i])
     negative = False
     if mi > 0:
-        s[:] = h - G @ x
+        np.dot(G, x, s)  # G x into the buffer, then h - G x in place
         for i in range(mi):
+            s[i] = h[i] - s[i]
             if live[i]:
                 prim = max(prim, -s[i] * u_g[i])
                 if mu[i] > 0.0:
