@@ -6,7 +6,9 @@ The RNN's state is ``(x, λ, μ)``; the warm start sets all of it
 and its own factor cache (the Cholesky factor of P and the rows ``L⁻¹Gᵀ``,
 used with ``reuse_factors=True``): the kernel reuses them only while P and G
 are bitwise equal to the data they came from, so a step whose P changed
-refactors (as it must).
+refactors (as it must). It also keeps the kernel's work array (info, step
+direction, proximal centre) and unit scaling across steps, allocated once per
+problem size.
 """
 
 from __future__ import annotations

@@ -84,6 +84,13 @@ Two modes (setting ``mode``):
     (``stalled``) or, where the final state or step is one, as a
     certificate.
 
+A converged-mode call is one compiled call
+(:func:`._rnn_kernel.rnn_converged_call`: cleanup of the start, the proximal
+centre, the solve and ``z = μ₊``), with the inputs checked and converted once
+in Python (:func:`._dense.to_dense` takes dense float64 C-contiguous arrays
+without a copy) and the solution's extras built from one read of the kernel's
+info array.
+
 Both modes run with one BLAS thread (:mod:`._blas`) on all but small problems:
 a Newton step makes many small BLAS/LAPACK calls, which OpenBLAS' threads slow
 down on a loaded machine.
