@@ -303,3 +303,52 @@ def test_checked_settings_are_shared_and_warm_arrays_kept_apart() -> None:
     st, warm = check_settings({"eps_abs": 1e-6, "init_z": z})
     assert warm[1] is z and warm[0] is None and st.eps_abs == 1e-6
     assert check_settings({"eps_abs": 1e-6})[0] is st
+
+
+@pytest.mark.parametrize("box", [False, True])
+def test_one_compiled_call_is_rnn_prox_bitwise(box: bool) -> None:
+    """rnn_converged_call (the solver's path) takes rnn_prox's steps, bitwise, and z = max(μ, 0)."""
+    from qpbench.solvers._dense import to_dense
+    from qpbench.solvers._rnn_kernel import (
+        INFO_SIZE,
+        new_cache,
+        rnn_converged_call,
+        rnn_prox,
+        work_size,
+        zero_nonfinite,
+    )
+    from qpbench.solvers.rnn import _unit_scale
+
+    qp = to_dense(random_qp(10, 2, 12, box=box, seed=4))
+    n, me, mi = qp.n, qp.b.shape[0], qp.h.shape[0]
+    data = (qp.P, qp.q, qp.A, qp.b, qp.G, qp.h)
+    start = np.full(n, np.nan), np.zeros(me), np.full(mi, -0.0)
+    unscale = _unit_scale(n, me, mi)
+    x, lam, mu = (v.copy() for v in start)
+    zero_nonfinite(x, lam, mu)
+    info, direction = np.zeros(INFO_SIZE), np.zeros(n + me + mi)
+    ybar = (x.copy(), lam.copy(), mu.copy())
+    rnn_prox(data, (x, lam, mu), ybar, 1e-8, 3e-6, 0.95, (1e-9,) * 3, 200, info, direction,
+             new_cache(n, me, mi), unscale)  # fmt: skip
+    x2, lam2, mu2 = (v.copy() for v in start)
+    z, work = np.empty(mi), np.full(work_size(n, me, mi), np.nan)
+    rnn_converged_call(data, x2, lam2, mu2, z, work, 1e-8, 3e-6, 0.95, 1e-9, 200, True,
+                       new_cache(n, me, mi), unscale)  # fmt: skip
+    for a, b in ((x, x2), (lam, lam2), (mu, mu2), (info, work[:INFO_SIZE])):
+        assert a.tobytes() == b.tobytes()
+    assert z.tobytes() == np.maximum(mu, 0.0).tobytes()
+
+
+def test_solution_arrays_are_the_calls_own() -> None:
+    """No copies of the dense inputs, but the returned x, y, z are new arrays each call."""
+    problem = random_qp(6, 1, 7, box=False, seed=5)
+    first = rnn_solve_problem(problem)
+    second = rnn_solve_problem(problem, first.x, init_y=first.y, init_z=first.z)
+    assert second.x is not first.x and second.z is not first.z and second.y is not first.y
+    np.testing.assert_array_equal(second.x, first.x)
+    workspace = RNNWorkspace({})
+    a = workspace.solve(problem)
+    b = workspace.solve(problem)
+    assert a.x is not b.x and a.z is not b.z
+    np.testing.assert_array_equal(a.x, first.x)
+    np.testing.assert_array_equal(b.z, first.z)
