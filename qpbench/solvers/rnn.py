@@ -667,11 +667,14 @@ def solve_dense(
         invalidate_cache(cache)
     if st.mode != "converged":
         return _solve_realtime(problem, qp, initvals, warm, st, cache, t_start, verbose)
-    x, lam, mu = _start_arrays(qp, initvals, warm)
-    n, me, mi = qp.n, lam.shape[0], mu.shape[0]
+    # _start_arrays and work_size written out: this runs at every call
+    n, me, mi = qp.q.shape[0], qp.b.shape[0], qp.h.shape[0]
+    x = _start_vector(initvals, n)
+    lam = _start_vector(warm[0], me)
+    mu = join_duals(qp, warm[1], warm[2])
     z = np.empty(mi)
     if work is None or work.shape[0] != INFO_SIZE + 2 * (n + me + mi):
-        work = np.empty(work_size(n, me, mi))
+        work = np.empty(INFO_SIZE + 2 * (n + me + mi))
     t_build = time.perf_counter()
     if n >= _SINGLE_THREAD_N or n * (me + mi) >= _SINGLE_THREAD_NM:
         with single_threaded_blas():
