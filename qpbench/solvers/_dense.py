@@ -94,24 +94,63 @@ def _arange(k: int) -> np.ndarray:
     return r
 
 
+_F64 = np.dtype(np.float64)
+_NO_ROWS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _no_rows(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``A`` and ``b`` of no equality rows for ``n`` variables, shared between calls.
+
+    Empty, so nothing can write to them; they stay writeable so that the
+    kernels see the same array types as with the problem's own arrays (a
+    read-only array would be another compiled signature).
+    """
+    r = _NO_ROWS.get(n)
+    if r is None:
+        r = (np.zeros((0, n)), np.zeros(0))
+        if len(_NO_ROWS) < 64:
+            _NO_ROWS[n] = r
+    return r
+
+
 def _to_dense_plain(problem: qpsolvers.Problem) -> DenseQP | None:
     """Fast path of :func:`to_dense`: dense float64 arrays, ``G``, no box.
 
     Returns None when the problem is not of that form (the general path then
-    gives the same result).
+    gives the same result). The checks of :func:`_plain` are written out:
+    this runs once per solve, where a function call per array shows.
     """
     P, q, G, h, A, b = problem.P, problem.q, problem.G, problem.h, problem.A, problem.b
-    if problem.lb is not None or problem.ub is not None or G is None or h is None:
-        return None
-    if not (_plain(P, 2) and _plain(q, 1) and _plain(G, 2) and _plain(h, 1)):
+    nd = np.ndarray
+    if (
+        problem.lb is not None
+        or problem.ub is not None
+        or type(P) is not nd
+        or type(q) is not nd
+        or type(G) is not nd
+        or type(h) is not nd
+        or P.dtype != _F64
+        or q.dtype != _F64
+        or G.dtype != _F64
+        or h.dtype != _F64
+        or q.ndim != 1
+        or h.ndim != 1
+    ):
         return None
     n = q.shape[0]
     mi = h.shape[0]
-    if P.shape != (n, n) or G.shape != (mi, n) or mi == 0 or not _all_below_inf(h):
+    if P.shape != (n, n) or G.shape != (mi, n) or mi == 0:
+        return None
+    if not (
+        P.flags.c_contiguous
+        and q.flags.c_contiguous
+        and G.flags.c_contiguous
+        and h.flags.c_contiguous
+        and _all_below_inf(h)
+    ):
         return None  # (also NaN in h: the general path drops those rows)
     if A is None or b is None:
-        A = np.zeros((0, n))
-        b = np.zeros(0)
+        A, b = _no_rows(n)
     elif not (_plain(A, 2) and _plain(b, 1) and A.shape == (b.shape[0], n)):
         return None
     # positional: P, q, A, b, G, h, g_rows, lb_idx, ub_idx, has_box, n_g
@@ -201,7 +240,9 @@ def to_dense(problem: qpsolvers.Problem) -> DenseQP:
     )
 
 
-def split_duals(qp: DenseQP, mu: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+def split_duals(
+    qp: DenseQP, mu: np.ndarray, copy: bool = True
+) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Map the folded multipliers back to qpsolvers' ``z`` and ``z_box``.
 
     Parameters
@@ -210,6 +251,10 @@ def split_duals(qp: DenseQP, mu: np.ndarray) -> tuple[np.ndarray | None, np.ndar
         The dense form the multipliers belong to.
     mu :
         Multipliers of ``qp.G x ≤ qp.h``, shape (mi,).
+    copy :
+        False: when every row is one of the problem's own ``G`` (no box, no
+        dropped row), ``z`` is ``mu`` itself rather than a copy (for a caller
+        whose ``mu`` is a new array of its own).
 
     Returns
     -------
@@ -219,7 +264,9 @@ def split_duals(qp: DenseQP, mu: np.ndarray) -> tuple[np.ndarray | None, np.ndar
     """
     k = qp.g_rows.shape[0]
     if not qp.has_box and k == qp.n_g == mu.shape[0]:
-        return (mu.copy() if k > 0 else None), None  # every row is one of G's
+        if k == 0:
+            return None, None
+        return (mu.copy() if copy else mu), None  # every row is one of G's
     z = None
     if qp.n_g > 0:
         z = np.zeros(qp.n_g)
@@ -238,6 +285,8 @@ def join_duals(qp: DenseQP, z: np.ndarray | None, z_box: np.ndarray | None) -> n
 
     Missing parts are zero; negative parts are clipped to zero.
     """
+    if z is None and z_box is None:
+        return np.zeros(qp.h.shape[0])  # a cold start (np.maximum of zeros is zeros)
     k = qp.g_rows.shape[0]
     if (
         not qp.has_box
