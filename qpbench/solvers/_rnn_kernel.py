@@ -54,6 +54,31 @@ subproblem the next steps' ``Σ`` start at that regularization (a plain
 factorization is retried every ``_REG_RETRY`` steps), which saves a failing
 factorization per step.
 
+Chord reuse across calls (a cache kept with ``reuse_factors``, e.g. a
+session's). In a receding-horizon loop ``P`` changes a little at every step
+(it depends on the Jacobian), so its factor is never reused bitwise; but the
+factor ``L`` of an earlier ``P_ref`` (and with it every ``L⁻¹`` row and Gram
+entry computed for it, the rows ``G`` being unchanged) is an excellent
+preconditioner. A call whose ``P`` is within ``‖P - P_ref‖_F ≤
+_CHORD_ADMIT·λ_min(P_ref + σI)`` (λ_min estimated by inverse iteration once
+per factor) keeps ``L`` and the Gram set as a *chord*: each Newton step builds
+the reduced system above on ``P_ref`` (with this step's ``S``, ``C_S`` and a
+fresh Schur factor, so ``M`` is exact except for ``ΔP = P - P_ref`` in the
+leading block) and refines its solution by iterative refinement with ``M``,
+``d ← d + M⁻¹[-ΔP δx; 0]`` (Newton's chord method on the linear system: each
+step ``O(n² + n|S| + |S|²)``, contraction ``‖(P_ref + σI)^{-1/2} ΔP
+(P_ref + σI)^{-1/2}‖``, about 1e-5 a step of the RHC experiment), until the
+estimated error of ``dx`` is below ``_CHORD_TOL`` relative: an inexact Newton
+step (Dembo, Eisenstat & Steihaug, SIAM J. Numer. Anal. 19, 1982) whose
+forcing term is far below what keeps the local convergence, while the
+residuals, the line search and the convergence test use the exact data. A
+refinement that contracts by less than ``_CHORD_MAX_RATIO`` (or not within
+``_CHORD_ITERS`` steps) refactors ``P`` at once and computes the step again;
+one slower than ``_CHORD_REFRESH`` makes the next call refactor. A call
+without a kept cache factors exactly first, so it never takes the chord and
+its iterates are bitwise those without it; neither does a ``P`` bitwise (or
+numerically) equal to ``P_ref``.
+
 Resumption carries the whole state: a Newton loop cut by ``max_iter`` leaves
 its line-search history, stall count and regularization hint in ``info``
 (``INFO_RESUME`` ...) and the solve's Gram entries stay in the cache, so a
@@ -127,6 +152,12 @@ _DOT_MIN = 128
 # times faster than one row at a time, whose inner products run serially), from
 # _BLOCK_N on by a blocked one (blocks of 48 rows, matrix products between them)
 _BLOCK_N = 128
+# chord reuse of the factors of an earlier P across calls (see the module docstring)
+_CHORD_ADMIT = 1e-2  # admitted when ‖P - P_ref‖_F ≤ _CHORD_ADMIT·λ_min(P_ref + σI) (estimate)
+_CHORD_TOL = 1e-12  # refinement ends when the estimated error of dx is below this, relative
+_CHORD_MAX_RATIO = 0.1  # a contraction worse than this: refactor P now, exactly
+_CHORD_REFRESH = 1e-3  # a contraction worse than this: refactor P at the next call
+_CHORD_ITERS = 8  # refinement steps at most (then: refactor P now)
 _REG_RETRY = 3  # Newton steps between plain factorization attempts of a singular Schur complement
 # proximal loop (FBstab's defaults: delta = 0.2, inner tolerance in [1e-12, 1e-2])
 _INNER_DECREASE = 0.2
@@ -341,6 +372,13 @@ def _same2(a: np.ndarray, b: np.ndarray) -> bool:
 C_STATE, C_P, C_L, C_LT, C_ROWS, C_V, C_HAVE_V, C_GRAM, C_IN_GRAM, C_MEMBERS = range(10)
 # the workspace of _newton_direction (see new_cache)
 C_WS_ROWS, C_WS_STATE, C_WS_GRAM, C_WS_V, C_WS_FACTOR, C_WS_SHIFT = range(10, 16)
+# the chord reuse across calls (see new_cache)
+C_CHORD, C_DP = range(16, 18)
+# slots of cache[C_CHORD]
+CH_ACTIVE = 0  # 1.0 while L is the factor of an earlier P (P_ref, the copy C_P), not this call's
+CH_LAMBDA = 1  # estimate of λ_min(P_ref + σI) (-1 until estimated)
+CH_STALE = 2  # 1.0: the last refinement contracted slowly, refactor at the next call
+CH_RATIO = 3  # contraction factor of the last refinement
 
 
 def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
@@ -358,6 +396,10 @@ def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
     which is most steps; invalid at the start of every Newton loop), the
     buffer of its Cholesky factor and its diagonal shift ``diag(σ, C_S)``.
     Flat arrays of the largest sizes; only the part in use is ever written.
+
+    Then (``C_CHORD``, ``C_DP``) the state of the chord reuse of an earlier
+    factor across calls (slots ``CH_*``) and ``ΔP = P - P_ref`` of the
+    current call.
     """
     m = me + mi
     return (
@@ -377,6 +419,8 @@ def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
         np.empty(m * n),
         np.empty(m * m),
         np.empty(m),
+        np.array([0.0, -1.0, 0.0, 0.0]),
+        np.zeros((n, n)),
     )
 
 
@@ -384,6 +428,7 @@ def invalidate_cache(cache: tuple[np.ndarray, ...]) -> None:
     """Mark every factor of a cache stale (the next call recomputes them)."""
     cache[C_STATE][0] = 0.0
     cache[C_HAVE_V][:] = False
+    cache[C_CHORD][CH_ACTIVE] = 0.0
 
 
 @njit(cache=True)
@@ -488,14 +533,12 @@ def _row(A: np.ndarray, G: np.ndarray, i: int) -> np.ndarray:
 
 
 @njit(cache=True)
-def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
-    """Cholesky factor of ``P + σI`` into the cache, reused if ``P, σ`` are unchanged.
+def _factor_exact(P: np.ndarray, sigma: float, cache: tuple) -> float:
+    """Cholesky factor of ``P + σI`` into the cache (every ``L⁻¹`` row dropped).
 
     Returns the regularization that was added (0 if none).
     """
     state = cache[C_STATE]
-    if state[0] == 1.0 and state[2] == sigma and _same2(P, cache[C_P]):
-        return state[1]
     if sigma == 0.0:
         L, reg = _chol(P, 1e-12)
     else:
@@ -507,10 +550,82 @@ def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
     cache[C_L][:, :] = L
     cache[C_LT][:, :] = L.T
     cache[C_HAVE_V][:] = False
+    chord = cache[C_CHORD]
+    chord[CH_ACTIVE] = 0.0
+    chord[CH_LAMBDA] = -1.0
+    chord[CH_STALE] = 0.0
     state[0] = 1.0
     state[1] = reg
     state[2] = sigma
     return reg
+
+
+@njit(cache=True)
+def _lambda_min(L: np.ndarray) -> float:
+    """Estimate of the smallest eigenvalue of ``LLᵀ`` (inverse iteration, 6 steps).
+
+    An upper estimate (the Rayleigh quotient of the last iterate, ``1/‖z‖``
+    for ``z = (LLᵀ)⁻¹v``, ``‖v‖ = 1``); 4n² flops a step.
+    """
+    n = L.shape[0]
+    v = np.empty(n)
+    for j in range(n):
+        v[j] = 1.0 + 0.5 * math.sin(1.0 + 7.0 * j)  # any vector with all components
+    nrm = math.sqrt(np.dot(v, v))
+    v /= nrm
+    z = np.empty(n)
+    lam = math.inf
+    for _ in range(6):
+        _fwd(L, v, z)
+        _bwd_lower(L, z)
+        nrm = math.sqrt(np.dot(z, z))
+        if not nrm > 0.0 or not np.isfinite(nrm):
+            return 0.0
+        lam = 1.0 / nrm
+        for j in range(n):
+            v[j] = z[j] / nrm
+    return lam
+
+
+@njit(cache=True)
+def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
+    """Cholesky factor of ``P + σI`` into the cache, reused if ``P, σ`` are unchanged.
+
+    A factor kept from an earlier call (a cache kept with ``reuse_factors``)
+    of a nearby unregularized ``P_ref`` (same σ, ``‖P - P_ref‖_F ≤
+    _CHORD_ADMIT·λ_min(P_ref + σI)``, not marked stale) is kept as well, as a
+    chord: ``ΔP = P - P_ref`` goes to ``cache[C_DP]`` and the Newton
+    directions are refined against ``P`` (:func:`_chord_refine`). A ``P``
+    bitwise equal to ``P_ref`` or numerically equal to it (``ΔP = 0``, e.g. a
+    sign-of-zero change) is not a chord: the former reuses the exact factor,
+    the latter is refactored, as without a cache. Within one call without a
+    kept cache the first factorization is always exact (the cache is
+    invalidated), so such a call never takes the chord.
+
+    Returns the regularization that was added (0 if none).
+    """
+    state = cache[C_STATE]
+    chord = cache[C_CHORD]
+    if state[0] == 1.0 and state[2] == sigma:
+        if _same2(P, cache[C_P]):
+            chord[CH_ACTIVE] = 0.0
+            return state[1]
+        if state[1] == 0.0 and chord[CH_STALE] == 0.0:
+            dP = cache[C_DP]
+            Pr = cache[C_P]
+            n = P.shape[0]
+            d2 = 0.0
+            for i in range(n):
+                for j in range(n):
+                    d = P[i, j] - Pr[i, j]
+                    dP[i, j] = d
+                    d2 += d * d
+            if chord[CH_LAMBDA] < 0.0:
+                chord[CH_LAMBDA] = _lambda_min(cache[C_L])
+            if d2 > 0.0 and math.sqrt(d2) <= _CHORD_ADMIT * chord[CH_LAMBDA]:
+                chord[CH_ACTIVE] = 1.0
+                return 0.0
+    return _factor_exact(P, sigma, cache)
 
 
 @njit(cache=True)
@@ -523,8 +638,11 @@ def _start_call(A: np.ndarray, G: np.ndarray, cache: tuple, resumed: bool) -> No
     that its entries are computed as in a solve without a cache. A resumed
     solve keeps the entries between rows whose ``L⁻¹`` rows are still valid:
     with the same ``L`` and rows it uses the entries one uninterrupted call
-    would.
+    would. So does a call that keeps an earlier factor as a chord
+    (:func:`_factor_p`): its Gram entries are those of that factor, whichever
+    call computed them.
     """
+    keep = resumed or cache[C_CHORD][CH_ACTIVE] == 1.0
     rows = cache[C_ROWS]
     have = cache[C_HAVE_V]
     in_gram = cache[C_IN_GRAM]
@@ -532,7 +650,7 @@ def _start_call(A: np.ndarray, G: np.ndarray, cache: tuple, resumed: bool) -> No
     for i in range(A.shape[0] + G.shape[0]):
         if have[i] and not _same1(_row(A, G, i), rows[i]):
             have[i] = False
-        if not (resumed and have[i]):
+        if not (keep and have[i]):
             in_gram[i] = False
     kept = 0
     for t in range(int(cache[C_STATE][3])):
@@ -746,6 +864,71 @@ def _residuals(
 
 
 @njit(cache=True)
+def _chord_refine(
+    dP: np.ndarray,
+    L: np.ndarray,
+    LT: np.ndarray,
+    v_s: np.ndarray,
+    Ls: np.ndarray,
+    dx: np.ndarray,
+    nu: np.ndarray,
+) -> float:
+    """Refine ``(dx, ν)`` from the chord system's solution to the one with ``P_ref + ΔP``.
+
+    ``(dx, ν)`` solves ``M [dx; ν] = [f1; -g]`` with ``M`` the reduced system
+    of :func:`_newton_direction` built on ``L`` (``LLᵀ = P_ref + σI``), the
+    rows ``v_s`` and the Schur factor ``Ls`` of this step; the system of the
+    current ``P`` differs by ``ΔP`` in the leading block only, so its
+    residual is ``[-ΔP dx; 0]``, and iterative refinement with ``M`` (Newton's
+    chord) updates ``d ← d + M⁻¹[-ΔP δx; 0]`` with the last correction ``δx``
+    (``4n² + 4n|S| + 2|S|²`` flops a step). It stops when the estimated error
+    of ``dx`` (the last correction times the contraction factor) is below
+    ``_CHORD_TOL·‖dx‖∞``. Returns the contraction factor ``‖δx_k‖/‖δx_{k-1}‖``
+    (the largest seen), or ``math.inf`` if it exceeded ``_CHORD_MAX_RATIO`` or
+    ``_CHORD_ITERS`` steps did not reach the tolerance (``dx, ν`` are then
+    garbage).
+    """
+    n = dx.shape[0]
+    nb = nu.shape[0]
+    delta = dx.copy()
+    prev = 0.0
+    for j in range(n):
+        prev = max(prev, abs(dx[j]))
+    if prev == 0.0:
+        return 0.0
+    u1 = np.empty(n)
+    r = np.empty(n)
+    worst = 0.0
+    for _ in range(_CHORD_ITERS):
+        r[:] = dP @ delta
+        for j in range(n):
+            r[j] = -r[j]
+        _fwd(L, r, u1)
+        if nb > 0:
+            rhs = v_s @ u1
+            _fwd(Ls, rhs, rhs)
+            _bwd_lower(Ls, rhs)
+            u1 -= v_s.T @ rhs
+            for i in range(nb):
+                nu[i] += rhs[i]
+        _bwd(LT, u1, delta)
+        size = 0.0
+        dxn = 0.0
+        for j in range(n):
+            dx[j] += delta[j]
+            size = max(size, abs(delta[j]))
+            dxn = max(dxn, abs(dx[j]))
+        ratio = size / prev
+        worst = max(worst, ratio)
+        if not ratio <= _CHORD_MAX_RATIO:
+            return math.inf
+        if size * ratio <= _CHORD_TOL * dxn:
+            return worst
+        prev = size
+    return math.inf
+
+
+@njit(cache=True)
 def _newton_direction(
     qp: tuple,
     sigma: float,
@@ -765,13 +948,21 @@ def _newton_direction(
     factorization at that regularization instead of trying none first.
     ``ws`` is the workspace part of the cache (:func:`new_cache`), made
     invalid by the Newton loop when it starts.
+
+    While the factor of ``P`` is a chord (``cache[C_CHORD][CH_ACTIVE]``, see
+    :func:`_factor_p`), the direction is refined to the current ``P`` by
+    :func:`_chord_refine`; if that does not contract fast, ``P`` is factored
+    exactly (the Gram set emptied) and the direction computed again. A
+    contraction slower than ``_CHORD_REFRESH`` marks the chord stale: the
+    next call refactors.
     """
-    _P, _q, A, _b, G, _h = qp
+    P, _q, A, _b, G, _h = qp
     r1, r2, r3, _s, _Px = res
     dx, dlam, dmu, Gdx = step
     n = dx.shape[0]
     me = dlam.shape[0]
     mi = dmu.shape[0]
+    chord = cache[C_CHORD]
     idx = np.empty(me + mi, dtype=np.int64)
     for i in range(me):
         idx[i] = i
@@ -788,53 +979,68 @@ def _newton_direction(
             for j in range(n):
                 f1[j] += c * G[i, j]
     nb = me + ns
-    _add_rows(A, G, idx, nb, cache)
-    L = cache[C_L]
-    LT = cache[C_LT]
-    V = cache[C_V]
-    gram = cache[C_GRAM]
     rows, state, gram_buf, v_buf, factor_buf, shift = ws
     gram_s = gram_buf[: nb * nb].reshape((nb, nb))
     v_s = v_buf[: nb * n].reshape((nb, n))
-    same = state[1] == 1 and state[0] == nb
-    if same:
-        for a in range(nb):
-            if rows[a] != idx[a]:
-                same = False
-                break
-    if not same:
-        # Σ = [VVᵀ]_SS + diag(σ, C_S): gather the Gram block and the rows V_S
-        for a in range(nb):
-            ia = idx[a]
-            g = gram[ia]
-            Sa = gram_s[a]
-            for c in range(nb):
-                Sa[c] = g[idx[c]]
-            v_s[a] = V[ia]
-            rows[a] = ia
-        state[0] = nb
-        state[1] = 1
-    u1 = np.empty(n)
-    _fwd(L, f1, u1)
-    rhs = v_s @ u1 if nb > 0 else np.zeros(0)
-    for i in range(me):
-        shift[i] = sigma
-        rhs[i] += r2[i]
-    for k in range(ns):
-        i = idx[me + k] - me
-        shift[me + k] = dm[i] / ds[i]
-        rhs[me + k] -= r3[i] / ds[i]
     Ls = factor_buf[: nb * nb].reshape((nb, nb))
-    if reg_hint > 0.0:
-        reg_s = _chol_shifted(gram_s, shift, Ls, reg_hint, True)
-    else:
-        reg_s = _chol_shifted(gram_s, shift, Ls, 1e-13, False)
-    nu = np.empty(nb)
-    _fwd(Ls, rhs, nu)
-    _bwd_lower(Ls, nu)
-    if nb > 0:
-        u1 -= v_s.T @ nu
-    _bwd(LT, u1, dx)
+    while True:
+        _add_rows(A, G, idx, nb, cache)
+        L = cache[C_L]
+        LT = cache[C_LT]
+        V = cache[C_V]
+        gram = cache[C_GRAM]
+        same = state[1] == 1 and state[0] == nb
+        if same:
+            for a in range(nb):
+                if rows[a] != idx[a]:
+                    same = False
+                    break
+        if not same:
+            # Σ = [VVᵀ]_SS + diag(σ, C_S): gather the Gram block and the rows V_S
+            for a in range(nb):
+                ia = idx[a]
+                g = gram[ia]
+                Sa = gram_s[a]
+                for c in range(nb):
+                    Sa[c] = g[idx[c]]
+                v_s[a] = V[ia]
+                rows[a] = ia
+            state[0] = nb
+            state[1] = 1
+        u1 = np.empty(n)
+        _fwd(L, f1, u1)
+        rhs = v_s @ u1 if nb > 0 else np.zeros(0)
+        for i in range(me):
+            shift[i] = sigma
+            rhs[i] += r2[i]
+        for k in range(ns):
+            i = idx[me + k] - me
+            shift[me + k] = dm[i] / ds[i]
+            rhs[me + k] -= r3[i] / ds[i]
+        if reg_hint > 0.0:
+            reg_s = _chol_shifted(gram_s, shift, Ls, reg_hint, True)
+        else:
+            reg_s = _chol_shifted(gram_s, shift, Ls, 1e-13, False)
+        nu = np.empty(nb)
+        _fwd(Ls, rhs, nu)
+        _bwd_lower(Ls, nu)
+        if nb > 0:
+            u1 -= v_s.T @ nu
+        _bwd(LT, u1, dx)
+        if chord[CH_ACTIVE] != 1.0:
+            break
+        ratio = _chord_refine(cache[C_DP], L, LT, v_s, Ls, dx, nu)
+        chord[CH_RATIO] = ratio
+        if ratio <= _CHORD_MAX_RATIO:
+            if ratio > _CHORD_REFRESH:
+                chord[CH_STALE] = 1.0
+            break
+        # the chord does not contract: factor P exactly and start again (an
+        # empty Gram set and workspace, as a call without a kept factor)
+        _factor_exact(P, cache[C_STATE][2], cache)
+        cache[C_IN_GRAM][:] = False
+        cache[C_STATE][3] = 0
+        state[1] = 0
     for i in range(me):
         dlam[i] = nu[i]
     if mi > 0:
