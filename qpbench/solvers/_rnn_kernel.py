@@ -153,8 +153,8 @@ _DOT_MIN = 128
 # _BLOCK_N on by a blocked one (blocks of 48 rows, matrix products between them)
 _BLOCK_N = 128
 # chord reuse of the factors of an earlier P across calls (see the module docstring)
-_CHORD_ADMIT = 1e-2  # admitted when ‖P - P_ref‖_F ≤ _CHORD_ADMIT·λ_min(P_ref + σI) (estimate)
-_CHORD_TOL = 1e-12  # refinement ends when the estimated error of dx is below this, relative
+_CHORD_ADMIT = 0.1  # admitted when ‖P - P_ref‖_F ≤ _CHORD_ADMIT·λ_min(P_ref + σI) (estimate)
+_CHORD_TOL = 1e-10  # refinement ends when the estimated error of dx is below this, relative
 _CHORD_MAX_RATIO = 0.1  # a contraction worse than this: refactor P now, exactly
 _CHORD_REFRESH = 1e-3  # a contraction worse than this: refactor P at the next call
 _CHORD_ITERS = 8  # refinement steps at most (then: refactor P now)
@@ -373,12 +373,14 @@ C_STATE, C_P, C_L, C_LT, C_ROWS, C_V, C_HAVE_V, C_GRAM, C_IN_GRAM, C_MEMBERS = r
 # the workspace of _newton_direction (see new_cache)
 C_WS_ROWS, C_WS_STATE, C_WS_GRAM, C_WS_V, C_WS_FACTOR, C_WS_SHIFT = range(10, 16)
 # the chord reuse across calls (see new_cache)
-C_CHORD, C_DP = range(16, 18)
+C_CHORD = 16
 # slots of cache[C_CHORD]
 CH_ACTIVE = 0  # 1.0 while L is the factor of an earlier P (P_ref, the copy C_P), not this call's
 CH_LAMBDA = 1  # estimate of λ_min(P_ref + σI) (-1 until estimated)
 CH_STALE = 2  # 1.0: the last refinement contracted slowly, refactor at the next call
 CH_RATIO = 3  # contraction factor of the last refinement
+CH_LINV = 4  # 1.0 if the chord's L⁻¹ (see _chord_parts) is that of the current L
+_CH_HEAD = 8  # slots before ΔP and L⁻¹ in cache[C_CHORD]
 
 
 def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
@@ -397,9 +399,12 @@ def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
     buffer of its Cholesky factor and its diagonal shift ``diag(σ, C_S)``.
     Flat arrays of the largest sizes; only the part in use is ever written.
 
-    Then (``C_CHORD``, ``C_DP``) the state of the chord reuse of an earlier
-    factor across calls (slots ``CH_*``) and ``ΔP = P - P_ref`` of the
-    current call.
+    Then (``C_CHORD``, one flat array: every array of the cache costs the
+    call's dispatch about a microsecond) the state of the chord reuse of an
+    earlier factor across calls (slots ``CH_*``), then ``ΔP = P - P_ref``
+    of the current call and the explicit inverse ``L⁻¹`` (a chord's
+    triangular solves are matrix-vector products with it), see
+    :func:`_chord_parts`.
     """
     m = me + mi
     return (
@@ -419,8 +424,7 @@ def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
         np.empty(m * n),
         np.empty(m * m),
         np.empty(m),
-        np.array([0.0, -1.0, 0.0, 0.0]),
-        np.zeros((n, n)),
+        np.concatenate((np.array([0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), np.zeros(2 * n * n))),
     )
 
 
@@ -554,10 +558,21 @@ def _factor_exact(P: np.ndarray, sigma: float, cache: tuple) -> float:
     chord[CH_ACTIVE] = 0.0
     chord[CH_LAMBDA] = -1.0
     chord[CH_STALE] = 0.0
+    chord[CH_LINV] = 0.0
     state[0] = 1.0
     state[1] = reg
     state[2] = sigma
     return reg
+
+
+@njit(cache=True)
+def _chord_parts(cache: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """Views ``(ΔP, L⁻¹)`` (``n×n`` each) into the flat array ``cache[C_CHORD]``."""
+    n = cache[C_P].shape[0]
+    flat = cache[C_CHORD]
+    dP = flat[_CH_HEAD : _CH_HEAD + n * n].reshape((n, n))
+    Li = flat[_CH_HEAD + n * n : _CH_HEAD + 2 * n * n].reshape((n, n))
+    return dP, Li
 
 
 @njit(cache=True)
@@ -594,7 +609,8 @@ def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
     A factor kept from an earlier call (a cache kept with ``reuse_factors``)
     of a nearby unregularized ``P_ref`` (same σ, ``‖P - P_ref‖_F ≤
     _CHORD_ADMIT·λ_min(P_ref + σI)``, not marked stale) is kept as well, as a
-    chord: ``ΔP = P - P_ref`` goes to ``cache[C_DP]`` and the Newton
+    chord: ``ΔP = P - P_ref`` goes to the chord part of the cache
+    (:func:`_chord_parts`, with ``L⁻¹``, made once per factor) and the Newton
     directions are refined against ``P`` (:func:`_chord_refine`). A ``P``
     bitwise equal to ``P_ref`` or numerically equal to it (``ΔP = 0``, e.g. a
     sign-of-zero change) is not a chord: the former reuses the exact factor,
@@ -611,7 +627,7 @@ def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
             chord[CH_ACTIVE] = 0.0
             return state[1]
         if state[1] == 0.0 and chord[CH_STALE] == 0.0:
-            dP = cache[C_DP]
+            dP, Li = _chord_parts(cache)
             Pr = cache[C_P]
             n = P.shape[0]
             d2 = 0.0
@@ -623,6 +639,12 @@ def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
             if chord[CH_LAMBDA] < 0.0:
                 chord[CH_LAMBDA] = _lambda_min(cache[C_L])
             if d2 > 0.0 and math.sqrt(d2) <= _CHORD_ADMIT * chord[CH_LAMBDA]:
+                if chord[CH_LINV] != 1.0:
+                    Li[:, :] = 0.0
+                    for j in range(n):
+                        Li[j, j] = 1.0
+                    _fwd_columns(cache[C_L], Li)
+                    chord[CH_LINV] = 1.0
                 chord[CH_ACTIVE] = 1.0
                 return 0.0
     return _factor_exact(P, sigma, cache)
@@ -693,7 +715,15 @@ def _add_rows(A: np.ndarray, G: np.ndarray, rows: np.ndarray, k: int, cache: tup
     if nn == 0:
         return
     if nv > 0:
-        if n < _BLOCK_N:
+        if cache[C_CHORD][CH_ACTIVE] == 1.0:
+            # a chord: rows of L⁻¹ by one matrix product with the kept inverse
+            R = np.empty((nv, n))
+            for t in range(nv):
+                R[t] = _row(A, G, need[t])
+            Y = R @ _chord_parts(cache)[1].T
+            for t in range(nv):
+                V[need[t]] = Y[t]
+        elif n < _BLOCK_N:
             R = np.empty((n, nv))
             for t in range(nv):
                 R[:, t] = _row(A, G, need[t])
@@ -866,8 +896,7 @@ def _residuals(
 @njit(cache=True)
 def _chord_refine(
     dP: np.ndarray,
-    L: np.ndarray,
-    LT: np.ndarray,
+    Li: np.ndarray,
     v_s: np.ndarray,
     Ls: np.ndarray,
     dx: np.ndarray,
@@ -876,12 +905,13 @@ def _chord_refine(
     """Refine ``(dx, ν)`` from the chord system's solution to the one with ``P_ref + ΔP``.
 
     ``(dx, ν)`` solves ``M [dx; ν] = [f1; -g]`` with ``M`` the reduced system
-    of :func:`_newton_direction` built on ``L`` (``LLᵀ = P_ref + σI``), the
-    rows ``v_s`` and the Schur factor ``Ls`` of this step; the system of the
+    of :func:`_newton_direction` built on ``L`` (``LLᵀ = P_ref + σI``, ``Li
+    = L⁻¹``), the rows ``v_s`` and the Schur factor ``Ls`` of this step; the system of the
     current ``P`` differs by ``ΔP`` in the leading block only, so its
     residual is ``[-ΔP dx; 0]``, and iterative refinement with ``M`` (Newton's
     chord) updates ``d ← d + M⁻¹[-ΔP δx; 0]`` with the last correction ``δx``
-    (``4n² + 4n|S| + 2|S|²`` flops a step). It stops when the estimated error
+    (``6n² + 4n|S| + 2|S|²`` flops a step, in matrix-vector products but
+    for the Schur factor's triangular solves). It stops when the estimated error
     of ``dx`` (the last correction times the contraction factor) is below
     ``_CHORD_TOL·‖dx‖∞``. Returns the contraction factor ``‖δx_k‖/‖δx_{k-1}‖``
     (the largest seen), or ``math.inf`` if it exceeded ``_CHORD_MAX_RATIO`` or
@@ -896,14 +926,13 @@ def _chord_refine(
         prev = max(prev, abs(dx[j]))
     if prev == 0.0:
         return 0.0
-    u1 = np.empty(n)
     r = np.empty(n)
     worst = 0.0
     for _ in range(_CHORD_ITERS):
         r[:] = dP @ delta
         for j in range(n):
             r[j] = -r[j]
-        _fwd(L, r, u1)
+        u1 = Li @ r
         if nb > 0:
             rhs = v_s @ u1
             _fwd(Ls, rhs, rhs)
@@ -911,7 +940,7 @@ def _chord_refine(
             u1 -= v_s.T @ rhs
             for i in range(nb):
                 nu[i] += rhs[i]
-        _bwd(LT, u1, delta)
+        delta[:] = Li.T @ u1
         size = 0.0
         dxn = 0.0
         for j in range(n):
@@ -1007,8 +1036,13 @@ def _newton_direction(
                 rows[a] = ia
             state[0] = nb
             state[1] = 1
-        u1 = np.empty(n)
-        _fwd(L, f1, u1)
+        is_chord = chord[CH_ACTIVE] == 1.0
+        dP, Li = _chord_parts(cache)
+        if is_chord:
+            u1 = Li @ f1
+        else:
+            u1 = np.empty(n)
+            _fwd(L, f1, u1)
         rhs = v_s @ u1 if nb > 0 else np.zeros(0)
         for i in range(me):
             shift[i] = sigma
@@ -1026,10 +1060,11 @@ def _newton_direction(
         _bwd_lower(Ls, nu)
         if nb > 0:
             u1 -= v_s.T @ nu
-        _bwd(LT, u1, dx)
-        if chord[CH_ACTIVE] != 1.0:
+        if not is_chord:
+            _bwd(LT, u1, dx)
             break
-        ratio = _chord_refine(cache[C_DP], L, LT, v_s, Ls, dx, nu)
+        dx[:] = Li.T @ u1
+        ratio = _chord_refine(dP, Li, v_s, Ls, dx, nu)
         chord[CH_RATIO] = ratio
         if ratio <= _CHORD_MAX_RATIO:
             if ratio > _CHORD_REFRESH:
