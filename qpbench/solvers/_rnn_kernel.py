@@ -628,14 +628,10 @@ def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
             return state[1]
         if state[1] == 0.0 and chord[CH_STALE] == 0.0:
             dP, Li = _chord_parts(cache)
-            Pr = cache[C_P]
             n = P.shape[0]
-            d2 = 0.0
-            for i in range(n):
-                for j in range(n):
-                    d = P[i, j] - Pr[i, j]
-                    dP[i, j] = d
-                    d2 += d * d
+            np.subtract(P, cache[C_P], dP)
+            flat = cache[C_CHORD][_CH_HEAD : _CH_HEAD + n * n]
+            d2 = np.dot(flat, flat)  # BLAS: a plain loop's sum is serial (~4 cycles a term)
             if chord[CH_LAMBDA] < 0.0:
                 chord[CH_LAMBDA] = _lambda_min(cache[C_L])
             if d2 > 0.0 and math.sqrt(d2) <= _CHORD_ADMIT * chord[CH_LAMBDA]:
