@@ -65,19 +65,25 @@ per factor) keeps ``L`` and the Gram set as a *chord*: each Newton step builds
 the reduced system above on ``P_ref`` (with this step's ``S``, ``C_S`` and a
 fresh Schur factor, so ``M`` is exact except for ``ΔP = P - P_ref`` in the
 leading block) and refines its solution by iterative refinement with ``M``,
-``d ← d + M⁻¹[-ΔP δx; 0]`` (Newton's chord method on the linear system: each
-step ``O(n² + n|S| + |S|²)``, contraction ``‖(P_ref + σI)^{-1/2} ΔP
-(P_ref + σI)^{-1/2}‖``, about 1e-5 a step of the RHC experiment), until the
-estimated error of ``dx`` is below ``_CHORD_TOL`` relative: an inexact Newton
-step (Dembo, Eisenstat & Steihaug, SIAM J. Numer. Anal. 19, 1982) whose
-forcing term is far below what keeps the local convergence, while the
-residuals, the line search and the convergence test use the exact data. A
-refinement that contracts by less than ``_CHORD_MAX_RATIO`` (or not within
-``_CHORD_ITERS`` steps) refactors ``P`` at once and computes the step again;
-one slower than ``_CHORD_REFRESH`` makes the next call refactor. A call
-without a kept cache factors exactly first, so it never takes the chord and
-its iterates are bitwise those without it; neither does a ``P`` bitwise (or
-numerically) equal to ``P_ref``.
+``d ← d + M⁻¹[-ΔP δx; 0]`` (Newton's chord method on the linear system;
+each step ``O(n² + n|S| + |S|²)``, its triangular solves with ``L``
+matrix-vector products with an explicit ``L⁻¹`` made once per chord factor;
+contraction factor ``‖(P_ref + σI)^{-1/2} ΔP (P_ref + σI)^{-1/2}‖``, which
+grows by about 1e-5 a step of the RHC experiment), until the estimated error
+of ``dx`` is below ``_CHORD_TOL`` relative: an inexact Newton step (Dembo,
+Eisenstat & Steihaug, SIAM J. Numer. Anal. 19, 1982) whose forcing term is
+far below what keeps the local convergence, while the residuals, the line
+search and the convergence test use the exact data. A refinement whose
+contraction factor exceeds ``_CHORD_MAX_RATIO`` (or that does not reach the
+tolerance in ``_CHORD_ITERS`` steps) refactors ``P`` at once and computes
+the step again; one slower than ``_CHORD_REFRESH`` makes the next call
+refactor. A call without a kept cache factors exactly first, so it never
+takes the chord and its iterates are bitwise those without it; neither does
+a ``P`` bitwise (or numerically) equal to ``P_ref``. Measured on the RHC
+experiment's hot chain (n = 84, 588 rows, one Newton step a call): the
+kernel's share of a one-step call falls from ~150 to ~90 µs (no Cholesky of
+``P``, no ``L⁻¹`` rows or Gram entries; what is left is the Schur factor, two
+residual evaluations, ``G dx`` and one or two refinement steps).
 
 Resumption carries the whole state: a Newton loop cut by ``max_iter`` leaves
 its line-search history, stall count and regularization hint in ``info``
