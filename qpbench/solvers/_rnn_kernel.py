@@ -54,6 +54,37 @@ subproblem the next steps' ``Σ`` start at that regularization (a plain
 factorization is retried every ``_REG_RETRY`` steps), which saves a failing
 factorization per step.
 
+Chord reuse across calls (a cache kept with ``reuse_factors``, e.g. a
+session's). In a receding-horizon loop ``P`` changes a little at every step
+(it depends on the Jacobian), so its factor is never reused bitwise; but the
+factor ``L`` of an earlier ``P_ref`` (and with it every ``L⁻¹`` row and Gram
+entry computed for it, the rows ``G`` being unchanged) is an excellent
+preconditioner. A call whose ``P`` is within ``‖P - P_ref‖_F ≤
+_CHORD_ADMIT·λ_min(P_ref + σI)`` (λ_min estimated by inverse iteration once
+per factor) keeps ``L`` and the Gram set as a *chord*: each Newton step builds
+the reduced system above on ``P_ref`` (with this step's ``S``, ``C_S`` and a
+fresh Schur factor, so ``M`` is exact except for ``ΔP = P - P_ref`` in the
+leading block) and refines its solution by iterative refinement with ``M``,
+``d ← d + M⁻¹[-ΔP δx; 0]`` (Newton's chord method on the linear system;
+each step ``O(n² + n|S| + |S|²)``, its triangular solves with ``L``
+matrix-vector products with an explicit ``L⁻¹`` made once per chord factor;
+contraction factor ``‖(P_ref + σI)^{-1/2} ΔP (P_ref + σI)^{-1/2}‖``, which
+grows by about 1e-5 a step of the RHC experiment), until the estimated error
+of ``dx`` is below ``_CHORD_TOL`` relative: an inexact Newton step (Dembo,
+Eisenstat & Steihaug, SIAM J. Numer. Anal. 19, 1982) whose forcing term is
+far below what keeps the local convergence, while the residuals, the line
+search and the convergence test use the exact data. A refinement whose
+contraction factor exceeds ``_CHORD_MAX_RATIO`` (or that does not reach the
+tolerance in ``_CHORD_ITERS`` steps) refactors ``P`` at once and computes
+the step again; one slower than ``_CHORD_REFRESH`` makes the next call
+refactor. A call without a kept cache factors exactly first, so it never
+takes the chord and its iterates are bitwise those without it; neither does
+a ``P`` bitwise (or numerically) equal to ``P_ref``. Measured on the RHC
+experiment's hot chain (n = 84, 588 rows, one Newton step a call): the
+kernel's share of a one-step call falls from ~150 to ~90 µs (no Cholesky of
+``P``, no ``L⁻¹`` rows or Gram entries; what is left is the Schur factor, two
+residual evaluations, ``G dx`` and one or two refinement steps).
+
 Resumption carries the whole state: a Newton loop cut by ``max_iter`` leaves
 its line-search history, stall count and regularization hint in ``info``
 (``INFO_RESUME`` ...) and the solve's Gram entries stay in the cache, so a
@@ -127,6 +158,12 @@ _DOT_MIN = 128
 # times faster than one row at a time, whose inner products run serially), from
 # _BLOCK_N on by a blocked one (blocks of 48 rows, matrix products between them)
 _BLOCK_N = 128
+# chord reuse of the factors of an earlier P across calls (see the module docstring)
+_CHORD_ADMIT = 0.1  # admitted when ‖P - P_ref‖_F ≤ _CHORD_ADMIT·λ_min(P_ref + σI) (estimate)
+_CHORD_TOL = 1e-10  # refinement ends when the estimated error of dx is below this, relative
+_CHORD_MAX_RATIO = 0.1  # a contraction worse than this: refactor P now, exactly
+_CHORD_REFRESH = 1e-3  # a contraction worse than this: refactor P at the next call
+_CHORD_ITERS = 8  # refinement steps at most (then: refactor P now)
 _REG_RETRY = 3  # Newton steps between plain factorization attempts of a singular Schur complement
 # proximal loop (FBstab's defaults: delta = 0.2, inner tolerance in [1e-12, 1e-2])
 _INNER_DECREASE = 0.2
@@ -341,6 +378,15 @@ def _same2(a: np.ndarray, b: np.ndarray) -> bool:
 C_STATE, C_P, C_L, C_LT, C_ROWS, C_V, C_HAVE_V, C_GRAM, C_IN_GRAM, C_MEMBERS = range(10)
 # the workspace of _newton_direction (see new_cache)
 C_WS_ROWS, C_WS_STATE, C_WS_GRAM, C_WS_V, C_WS_FACTOR, C_WS_SHIFT = range(10, 16)
+# the chord reuse across calls (see new_cache)
+C_CHORD = 16
+# slots of cache[C_CHORD]
+CH_ACTIVE = 0  # 1.0 while L is the factor of an earlier P (P_ref, the copy C_P), not this call's
+CH_LAMBDA = 1  # estimate of λ_min(P_ref + σI) (-1 until estimated)
+CH_STALE = 2  # 1.0: the last refinement contracted slowly, refactor at the next call
+CH_RATIO = 3  # contraction factor of the last refinement
+CH_LINV = 4  # 1.0 if the chord's L⁻¹ (see _chord_parts) is that of the current L
+_CH_HEAD = 8  # slots before ΔP and L⁻¹ in cache[C_CHORD]
 
 
 def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
@@ -358,6 +404,13 @@ def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
     which is most steps; invalid at the start of every Newton loop), the
     buffer of its Cholesky factor and its diagonal shift ``diag(σ, C_S)``.
     Flat arrays of the largest sizes; only the part in use is ever written.
+
+    Then (``C_CHORD``, one flat array: every array of the cache costs the
+    call's dispatch about a microsecond) the state of the chord reuse of an
+    earlier factor across calls (slots ``CH_*``), then ``ΔP = P - P_ref``
+    of the current call and the explicit inverse ``L⁻¹`` (a chord's
+    triangular solves are matrix-vector products with it), see
+    :func:`_chord_parts`.
     """
     m = me + mi
     return (
@@ -377,6 +430,7 @@ def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
         np.empty(m * n),
         np.empty(m * m),
         np.empty(m),
+        np.concatenate((np.array([0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), np.zeros(2 * n * n))),
     )
 
 
@@ -384,6 +438,7 @@ def invalidate_cache(cache: tuple[np.ndarray, ...]) -> None:
     """Mark every factor of a cache stale (the next call recomputes them)."""
     cache[C_STATE][0] = 0.0
     cache[C_HAVE_V][:] = False
+    cache[C_CHORD][CH_ACTIVE] = 0.0
 
 
 @njit(cache=True)
@@ -488,14 +543,12 @@ def _row(A: np.ndarray, G: np.ndarray, i: int) -> np.ndarray:
 
 
 @njit(cache=True)
-def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
-    """Cholesky factor of ``P + σI`` into the cache, reused if ``P, σ`` are unchanged.
+def _factor_exact(P: np.ndarray, sigma: float, cache: tuple) -> float:
+    """Cholesky factor of ``P + σI`` into the cache (every ``L⁻¹`` row dropped).
 
     Returns the regularization that was added (0 if none).
     """
     state = cache[C_STATE]
-    if state[0] == 1.0 and state[2] == sigma and _same2(P, cache[C_P]):
-        return state[1]
     if sigma == 0.0:
         L, reg = _chol(P, 1e-12)
     else:
@@ -507,10 +560,96 @@ def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
     cache[C_L][:, :] = L
     cache[C_LT][:, :] = L.T
     cache[C_HAVE_V][:] = False
+    chord = cache[C_CHORD]
+    chord[CH_ACTIVE] = 0.0
+    chord[CH_LAMBDA] = -1.0
+    chord[CH_STALE] = 0.0
+    chord[CH_LINV] = 0.0
     state[0] = 1.0
     state[1] = reg
     state[2] = sigma
     return reg
+
+
+@njit(cache=True)
+def _chord_parts(cache: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """Views ``(ΔP, L⁻¹)`` (``n×n`` each) into the flat array ``cache[C_CHORD]``."""
+    n = cache[C_P].shape[0]
+    flat = cache[C_CHORD]
+    dP = flat[_CH_HEAD : _CH_HEAD + n * n].reshape((n, n))
+    Li = flat[_CH_HEAD + n * n : _CH_HEAD + 2 * n * n].reshape((n, n))
+    return dP, Li
+
+
+@njit(cache=True)
+def _lambda_min(L: np.ndarray) -> float:
+    """Estimate of the smallest eigenvalue of ``LLᵀ`` (inverse iteration, 6 steps).
+
+    An upper estimate (the Rayleigh quotient of the last iterate, ``1/‖z‖``
+    for ``z = (LLᵀ)⁻¹v``, ``‖v‖ = 1``); 4n² flops a step.
+    """
+    n = L.shape[0]
+    v = np.empty(n)
+    for j in range(n):
+        v[j] = 1.0 + 0.5 * math.sin(1.0 + 7.0 * j)  # any vector with all components
+    nrm = math.sqrt(np.dot(v, v))
+    v /= nrm
+    z = np.empty(n)
+    lam = math.inf
+    for _ in range(6):
+        _fwd(L, v, z)
+        _bwd_lower(L, z)
+        nrm = math.sqrt(np.dot(z, z))
+        if not nrm > 0.0 or not np.isfinite(nrm):
+            return 0.0
+        lam = 1.0 / nrm
+        for j in range(n):
+            v[j] = z[j] / nrm
+    return lam
+
+
+@njit(cache=True)
+def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
+    """Cholesky factor of ``P + σI`` into the cache, reused if ``P, σ`` are unchanged.
+
+    A factor kept from an earlier call (a cache kept with ``reuse_factors``)
+    of a nearby unregularized ``P_ref`` (same σ, ``‖P - P_ref‖_F ≤
+    _CHORD_ADMIT·λ_min(P_ref + σI)``, not marked stale) is kept as well, as a
+    chord: ``ΔP = P - P_ref`` goes to the chord part of the cache
+    (:func:`_chord_parts`, with ``L⁻¹``, made once per factor) and the Newton
+    directions are refined against ``P`` (:func:`_chord_refine`). A ``P``
+    bitwise equal to ``P_ref`` or numerically equal to it (``ΔP = 0``, e.g. a
+    sign-of-zero change) is not a chord: the former reuses the exact factor,
+    the latter is refactored, as without a cache. Within one call without a
+    kept cache the first factorization is always exact (the cache is
+    invalidated), so such a call never takes the chord.
+
+    Returns the regularization that was added (0 if none).
+    """
+    state = cache[C_STATE]
+    chord = cache[C_CHORD]
+    if state[0] == 1.0 and state[2] == sigma:
+        if _same2(P, cache[C_P]):
+            chord[CH_ACTIVE] = 0.0
+            return state[1]
+        if state[1] == 0.0 and chord[CH_STALE] == 0.0:
+            dP, Li = _chord_parts(cache)
+            n = P.shape[0]
+            np.subtract(P, cache[C_P], dP)
+            flat = cache[C_CHORD][_CH_HEAD : _CH_HEAD + n * n]
+            d2 = np.dot(flat, flat)  # BLAS: a plain loop's sum is serial (~4 cycles a term)
+            if chord[CH_LAMBDA] < 0.0:
+                chord[CH_LAMBDA] = _lambda_min(cache[C_L])
+            if d2 > 0.0 and math.sqrt(d2) <= _CHORD_ADMIT * chord[CH_LAMBDA]:
+                if chord[CH_LINV] != 1.0:
+                    Li[:, :] = 0.0
+                    for j in range(n):
+                        Li[j, j] = 1.0
+                    _fwd_columns(cache[C_L], Li)
+                    chord[CH_LINV] = 1.0
+                chord[CH_ACTIVE] = 1.0
+                return 0.0
+    return _factor_exact(P, sigma, cache)
 
 
 @njit(cache=True)
@@ -523,8 +662,11 @@ def _start_call(A: np.ndarray, G: np.ndarray, cache: tuple, resumed: bool) -> No
     that its entries are computed as in a solve without a cache. A resumed
     solve keeps the entries between rows whose ``L⁻¹`` rows are still valid:
     with the same ``L`` and rows it uses the entries one uninterrupted call
-    would.
+    would. So does a call that keeps an earlier factor as a chord
+    (:func:`_factor_p`): its Gram entries are those of that factor, whichever
+    call computed them.
     """
+    keep = resumed or cache[C_CHORD][CH_ACTIVE] == 1.0
     rows = cache[C_ROWS]
     have = cache[C_HAVE_V]
     in_gram = cache[C_IN_GRAM]
@@ -532,7 +674,7 @@ def _start_call(A: np.ndarray, G: np.ndarray, cache: tuple, resumed: bool) -> No
     for i in range(A.shape[0] + G.shape[0]):
         if have[i] and not _same1(_row(A, G, i), rows[i]):
             have[i] = False
-        if not (resumed and have[i]):
+        if not (keep and have[i]):
             in_gram[i] = False
     kept = 0
     for t in range(int(cache[C_STATE][3])):
@@ -575,7 +717,15 @@ def _add_rows(A: np.ndarray, G: np.ndarray, rows: np.ndarray, k: int, cache: tup
     if nn == 0:
         return
     if nv > 0:
-        if n < _BLOCK_N:
+        if cache[C_CHORD][CH_ACTIVE] == 1.0:
+            # a chord: rows of L⁻¹ by one matrix product with the kept inverse
+            R = np.empty((nv, n))
+            for t in range(nv):
+                R[t] = _row(A, G, need[t])
+            Y = R @ _chord_parts(cache)[1].T
+            for t in range(nv):
+                V[need[t]] = Y[t]
+        elif n < _BLOCK_N:
             R = np.empty((n, nv))
             for t in range(nv):
                 R[:, t] = _row(A, G, need[t])
@@ -748,6 +898,70 @@ def _residuals(
 
 
 @njit(cache=True)
+def _chord_refine(
+    dP: np.ndarray,
+    Li: np.ndarray,
+    v_s: np.ndarray,
+    Ls: np.ndarray,
+    dx: np.ndarray,
+    nu: np.ndarray,
+) -> float:
+    """Refine ``(dx, ν)`` from the chord system's solution to the one with ``P_ref + ΔP``.
+
+    ``(dx, ν)`` solves ``M [dx; ν] = [f1; -g]`` with ``M`` the reduced system
+    of :func:`_newton_direction` built on ``L`` (``LLᵀ = P_ref + σI``, ``Li
+    = L⁻¹``), the rows ``v_s`` and the Schur factor ``Ls`` of this step; the system of the
+    current ``P`` differs by ``ΔP`` in the leading block only, so its
+    residual is ``[-ΔP dx; 0]``, and iterative refinement with ``M`` (Newton's
+    chord) updates ``d ← d + M⁻¹[-ΔP δx; 0]`` with the last correction ``δx``
+    (``6n² + 4n|S| + 2|S|²`` flops a step, in matrix-vector products but
+    for the Schur factor's triangular solves). It stops when the estimated error
+    of ``dx`` (the last correction times the contraction factor) is below
+    ``_CHORD_TOL·‖dx‖∞``. Returns the contraction factor ``‖δx_k‖/‖δx_{k-1}‖``
+    (the largest seen), or ``math.inf`` if it exceeded ``_CHORD_MAX_RATIO`` or
+    ``_CHORD_ITERS`` steps did not reach the tolerance (``dx, ν`` are then
+    garbage).
+    """
+    n = dx.shape[0]
+    nb = nu.shape[0]
+    delta = dx.copy()
+    prev = 0.0
+    for j in range(n):
+        prev = max(prev, abs(dx[j]))
+    if prev == 0.0:
+        return 0.0
+    r = np.empty(n)
+    worst = 0.0
+    for _ in range(_CHORD_ITERS):
+        r[:] = dP @ delta
+        for j in range(n):
+            r[j] = -r[j]
+        u1 = Li @ r
+        if nb > 0:
+            rhs = v_s @ u1
+            _fwd(Ls, rhs, rhs)
+            _bwd_lower(Ls, rhs)
+            u1 -= v_s.T @ rhs
+            for i in range(nb):
+                nu[i] += rhs[i]
+        delta[:] = Li.T @ u1
+        size = 0.0
+        dxn = 0.0
+        for j in range(n):
+            dx[j] += delta[j]
+            size = max(size, abs(delta[j]))
+            dxn = max(dxn, abs(dx[j]))
+        ratio = size / prev
+        worst = max(worst, ratio)
+        if not ratio <= _CHORD_MAX_RATIO:
+            return math.inf
+        if size * ratio <= _CHORD_TOL * dxn:
+            return worst
+        prev = size
+    return math.inf
+
+
+@njit(cache=True)
 def _newton_direction(
     qp: tuple,
     sigma: float,
@@ -767,13 +981,21 @@ def _newton_direction(
     factorization at that regularization instead of trying none first.
     ``ws`` is the workspace part of the cache (:func:`new_cache`), made
     invalid by the Newton loop when it starts.
+
+    While the factor of ``P`` is a chord (``cache[C_CHORD][CH_ACTIVE]``, see
+    :func:`_factor_p`), the direction is refined to the current ``P`` by
+    :func:`_chord_refine`; if that does not contract fast, ``P`` is factored
+    exactly (the Gram set emptied) and the direction computed again. A
+    contraction slower than ``_CHORD_REFRESH`` marks the chord stale: the
+    next call refactors.
     """
-    _P, _q, A, _b, G, _h = qp
+    P, _q, A, _b, G, _h = qp
     r1, r2, r3, _s, _Px = res
     dx, dlam, dmu, Gdx = step
     n = dx.shape[0]
     me = dlam.shape[0]
     mi = dmu.shape[0]
+    chord = cache[C_CHORD]
     idx = np.empty(me + mi, dtype=np.int64)
     for i in range(me):
         idx[i] = i
@@ -790,53 +1012,74 @@ def _newton_direction(
             for j in range(n):
                 f1[j] += c * G[i, j]
     nb = me + ns
-    _add_rows(A, G, idx, nb, cache)
-    L = cache[C_L]
-    LT = cache[C_LT]
-    V = cache[C_V]
-    gram = cache[C_GRAM]
     rows, state, gram_buf, v_buf, factor_buf, shift = ws
     gram_s = gram_buf[: nb * nb].reshape((nb, nb))
     v_s = v_buf[: nb * n].reshape((nb, n))
-    same = state[1] == 1 and state[0] == nb
-    if same:
-        for a in range(nb):
-            if rows[a] != idx[a]:
-                same = False
-                break
-    if not same:
-        # Σ = [VVᵀ]_SS + diag(σ, C_S): gather the Gram block and the rows V_S
-        for a in range(nb):
-            ia = idx[a]
-            g = gram[ia]
-            Sa = gram_s[a]
-            for c in range(nb):
-                Sa[c] = g[idx[c]]
-            v_s[a] = V[ia]
-            rows[a] = ia
-        state[0] = nb
-        state[1] = 1
-    u1 = np.empty(n)
-    _fwd(L, f1, u1)
-    rhs = v_s @ u1 if nb > 0 else np.zeros(0)
-    for i in range(me):
-        shift[i] = sigma
-        rhs[i] += r2[i]
-    for k in range(ns):
-        i = idx[me + k] - me
-        shift[me + k] = dm[i] / ds[i]
-        rhs[me + k] -= r3[i] / ds[i]
     Ls = factor_buf[: nb * nb].reshape((nb, nb))
-    if reg_hint > 0.0:
-        reg_s = _chol_shifted(gram_s, shift, Ls, reg_hint, True)
-    else:
-        reg_s = _chol_shifted(gram_s, shift, Ls, 1e-13, False)
-    nu = np.empty(nb)
-    _fwd(Ls, rhs, nu)
-    _bwd_lower(Ls, nu)
-    if nb > 0:
-        u1 -= v_s.T @ nu
-    _bwd(LT, u1, dx)
+    while True:
+        _add_rows(A, G, idx, nb, cache)
+        L = cache[C_L]
+        LT = cache[C_LT]
+        V = cache[C_V]
+        gram = cache[C_GRAM]
+        same = state[1] == 1 and state[0] == nb
+        if same:
+            for a in range(nb):
+                if rows[a] != idx[a]:
+                    same = False
+                    break
+        if not same:
+            # Σ = [VVᵀ]_SS + diag(σ, C_S): gather the Gram block and the rows V_S
+            for a in range(nb):
+                ia = idx[a]
+                g = gram[ia]
+                Sa = gram_s[a]
+                for c in range(nb):
+                    Sa[c] = g[idx[c]]
+                v_s[a] = V[ia]
+                rows[a] = ia
+            state[0] = nb
+            state[1] = 1
+        is_chord = chord[CH_ACTIVE] == 1.0
+        dP, Li = _chord_parts(cache)
+        if is_chord:
+            u1 = Li @ f1
+        else:
+            u1 = np.empty(n)
+            _fwd(L, f1, u1)
+        rhs = v_s @ u1 if nb > 0 else np.zeros(0)
+        for i in range(me):
+            shift[i] = sigma
+            rhs[i] += r2[i]
+        for k in range(ns):
+            i = idx[me + k] - me
+            shift[me + k] = dm[i] / ds[i]
+            rhs[me + k] -= r3[i] / ds[i]
+        if reg_hint > 0.0:
+            reg_s = _chol_shifted(gram_s, shift, Ls, reg_hint, True)
+        else:
+            reg_s = _chol_shifted(gram_s, shift, Ls, 1e-13, False)
+        nu = np.empty(nb)
+        _fwd(Ls, rhs, nu)
+        _bwd_lower(Ls, nu)
+        if nb > 0:
+            u1 -= v_s.T @ nu
+        if not is_chord:
+            _bwd(LT, u1, dx)
+            break
+        dx[:] = Li.T @ u1
+        ratio = _chord_refine(dP, Li, v_s, Ls, dx, nu)
+        chord[CH_RATIO] = ratio
+        if ratio <= _CHORD_MAX_RATIO:
+            if ratio > _CHORD_REFRESH:
+                chord[CH_STALE] = 1.0
+            break
+        # the chord does not contract: factor P exactly and start again (an
+        # empty Gram set and workspace, as a call without a kept factor)
+        _factor_exact(P, cache[C_STATE][2], cache)
+        cache[C_IN_GRAM][:] = False
+        cache[C_STATE][3] = 0
+        state[1] = 0
     for i in range(me):
         dlam[i] = nu[i]
     if mi > 0:
