@@ -4,9 +4,11 @@ The RNN's state is ``(x, λ, μ)``; the warm start sets all of it
 (``initvals = x``, ``init_y``, ``init_z``, ``init_z_box``). Its workspace
 (:class:`qpbench.solvers.rnn.RNNWorkspace`) holds the settings, checked once,
 and its own factor cache (the Cholesky factor of P and the rows ``L⁻¹Gᵀ``,
-used with ``reuse_factors=True``): the kernel reuses them only while P and G
-are bitwise equal to the data they came from, so a step whose P changed
-refactors (as it must). It also keeps the kernel's work array (info, step
+used with ``reuse_factors=True``): the kernel reuses them as they are while P
+and G are bitwise equal to the data they came from, and, while G is and P has
+moved only a little (consecutive MPC steps), as the chord of each Newton step,
+refined against the new P (the answer agrees with a fresh solve to the
+tolerance); a P far from it is factored again. It also keeps the kernel's work array (info, step
 direction, proximal centre) and unit scaling across steps, allocated once per
 problem size.
 """

@@ -234,10 +234,15 @@ class RNNSettings:
         well scaled and solve faster without.
     init_y, init_z, init_z_box : initial multipliers (warm start).
     reuse_factors : keep the Cholesky factor of P and the rows L⁻¹Gᵀ from one
-        call to the next while P and G stay bitwise equal. Off by default: in
-        the RHC loop P = W changes at every step (it depends on J(θ)), so this
-        only speeds up repeated solves of one QP, which would flatter the RNN
-        in a benchmark that times repeats of the same instance.
+        call to the next (what a session does): reused as they are while P and
+        G stay bitwise equal, and while G is equal and P has moved only a
+        little from the P they were made for (an MPC chain, where P = W
+        depends on J(θ)), used as the *chord* of each Newton step, whose
+        direction is then refined against the current P (see
+        :mod:`._rnn_kernel`): the answer is that of a fresh solve to the
+        tolerance, not bit for bit. Off by default, so that a plain call is as
+        stateless as any other solver's and repeated solves of one instance
+        are not flattered.
     """
 
     mode: str = "converged"
