@@ -245,10 +245,22 @@ def _axpy_rows(M: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
 def _jac_diag(
     s: np.ndarray, mu: np.ndarray, eta: float, sigma: float, ds: np.ndarray, dm: np.ndarray
 ) -> None:
-    """Diagonals ``D_s`` and ``D̃_μ = D_μ + σD_s`` of the Jacobian of ``e3``."""
+    """Diagonals ``D_s`` and ``D̃_μ = D_μ + σD_s`` of the Jacobian of ``e3``.
+
+    At ``μ_i = +0`` and ``1e-150 < s_i < 1e150`` (a row with slack and no
+    multiplier: most rows of an RHC QP) the formula gives ``D_s = +0`` and
+    ``D̃_μ = η`` exactly (``1 - s/w = 0/(w(w + s))`` with a normal, finite
+    denominator, ``1 - μ/w = 1``), so those are written without its square
+    root and divisions (bitwise the same; ~3 of ~3.7 µs at 588 rows).
+    """
+    bits = mu.view(np.int64)
     for i in range(s.shape[0]):
         a = s[i]
         c = mu[i]
+        if bits[i] == 0 and 1e-150 < a < 1e150:  # μ_i = +0
+            ds[i] = 0.0
+            dm[i] = eta + sigma * 0.0
+            continue
         w = math.sqrt(a * a + c * c)
         if w == 0.0:
             oa = 1.0 - _INV_SQRT2
@@ -356,13 +368,18 @@ def _chol_shifted(
 
 @njit(cache=True)
 def _same1(a: np.ndarray, b: np.ndarray) -> bool:
-    """Bitwise equality of two float64 vectors of the same length."""
+    """Bitwise equality of two float64 vectors of the same length.
+
+    The bits' differences are OR-ed over the whole vector and tested once (a
+    loop without an exit vectorizes; the vectors compared, rows of ``[A; G]``
+    and of ``P``, are short and almost always equal).
+    """
     ia = a.view(np.int64)
     ib = b.view(np.int64)
-    for i in range(ia.shape[0]):  # noqa: SIM110 (explicit loop for numba)
-        if ia[i] != ib[i]:
-            return False
-    return True
+    diff = np.int64(0)
+    for i in range(ia.shape[0]):
+        diff |= ia[i] ^ ib[i]
+    return diff == 0
 
 
 @njit(cache=True)
