@@ -79,11 +79,17 @@ tolerance in ``_CHORD_ITERS`` steps) refactors ``P`` at once and computes
 the step again; one slower than ``_CHORD_REFRESH`` makes the next call
 refactor. A call without a kept cache factors exactly first, so it never
 takes the chord and its iterates are bitwise those without it; neither does
-a ``P`` bitwise (or numerically) equal to ``P_ref``. Measured on the RHC
-experiment's hot chain (n = 84, 588 rows, one Newton step a call): the
-kernel's share of a one-step call falls from ~150 to ~90 µs (no Cholesky of
-``P``, no ``L⁻¹`` rows or Gram entries; what is left is the Schur factor, two
-residual evaluations, ``G dx`` and one or two refinement steps).
+a ``P`` bitwise (or numerically) equal to ``P_ref``. On the RHC
+experiment's hot chain (n = 84, 588 rows, one Newton step a call) a chord
+call has no Cholesky of ``P``, no ``L⁻¹`` rows but those of the rows new to
+the Gram set (about 3 a call) and no Gram entries but theirs; what is left is
+the Schur factor, two residual evaluations, ``G dx`` and one or two
+refinement steps, ~90 µs of arithmetic with its data in cache. In the
+session it takes ~145 µs (median, cycle counters in the kernel): every
+step's ``G`` (395 kB) and ``P`` arrive from memory, so the first residual
+evaluation takes ~41 µs against ~12 µs for the same evaluation after the
+step, and the cache's arrays (``L⁻¹``, ``ΔP``, Gram rows, kept rows) are
+read cold as well (adding the ~3 rows: ~17 µs).
 
 Resumption carries the whole state: a Newton loop cut by ``max_iter`` leaves
 its line-search history, stall count and regularization hint in ``info``
