@@ -167,7 +167,7 @@ def _tuning_text(solver: str, hot: pd.DataFrame) -> str:
             "`qpbench tune` kept its defaults (no candidate as reliable and faster "
             "on the training steps)"
         )
-    return "not searched by `qpbench tune` (its options are tolerances and limits)"
+    return "not searched by `qpbench tune` (no option of it trades speed against the result)"
 
 
 def peer_sentences(df: pd.DataFrame) -> list[str]:
