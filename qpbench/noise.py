@@ -39,6 +39,10 @@ CALLS = 400
 N_VARIABLES, N_ROWS = 84, 588
 #: A stage whose workload p99/median is above this is flagged as noisy.
 NOISY_RATIO = 2.0
+#: A stage whose calibrations' medians differ by more than this factor is flagged:
+#: the machine's load changed between them, so runtimes measured at different
+#: moments of the stage (paced or tuned rows beside hot ones) differ by it too.
+DRIFT_RATIO = 1.3
 
 
 def _workload_data() -> tuple[np.ndarray, np.ndarray, np.ndarray]:

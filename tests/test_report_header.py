@@ -154,3 +154,18 @@ def test_noise_floor_is_one_clause_and_at_most_one_warning_per_stage(tmp_path: P
     assert text.count("solve (2 calibrations, 1 side by side)") == 1
     assert "loop (3 calibrations, 2 side by side)" in text and "×10.00" in text
     assert len(warnings) == 1 and "2 of the 3" in warnings[0] and "`loop`" in warnings[0]
+
+
+def test_noise_floor_warns_when_the_load_changed_during_a_stage(tmp_path: Path) -> None:
+    from qpbench import noise
+    from qpbench.report.header import describe_noise
+
+    noise.record(tmp_path, "solve", "before", [40e-6] * 100, 1)
+    noise.record(tmp_path, "solve", "after", [41e-6] * 100, 1)
+    _, steady = describe_noise([tmp_path])
+    assert steady == []  # ×1.03 between calibrations: the same load
+    noise.record(tmp_path, "solve", "before", [70e-6] * 100, 1)  # another tenant came
+    text, warnings = describe_noise([tmp_path])
+    assert "(40-70)" in text
+    (warning,) = warnings
+    assert "Load changed during the run" in warning and "×1.75" in warning

@@ -41,7 +41,8 @@ def describe_noise(dirs: Sequence[Path]) -> tuple[str, list[str]]:
     largest p99 [µs] and its ratio to that calibration's median, and how many
     timed processes ran side by side. One warning per stage with a calibration
     whose p99/median is above :data:`~qpbench.noise.NOISY_RATIO`, naming the
-    noisiest.
+    noisiest, and one per stage whose calibrations' medians differ by more than
+    :data:`~qpbench.noise.DRIFT_RATIO` (the load changed during the stage).
     """
     from statistics import median
 
@@ -58,11 +59,22 @@ def describe_noise(dirs: Sequence[Path]) -> tuple[str, list[str]]:
         worst = max(entries, key=lambda e: float(e["p99"]) / float(e["median"]))
         ratio = float(worst["p99"]) / float(worst["median"])
         side = max(int(e.get("side_by_side", 1) or 1) for e in entries)
+        medians = [float(e["median"]) for e in entries]
+        low, high = min(medians), max(medians)
         clauses.append(
             f"{stage} ({len(entries)} calibrations, {side} side by side): median "
-            f"{1e6 * median(float(e['median']) for e in entries):.0f} µs, p99 up to "
+            f"{1e6 * median(medians):.0f} µs ({1e6 * low:.0f}-{1e6 * high:.0f}), p99 up to "
             f"{1e6 * float(worst['p99']):.0f} µs (×{ratio:.2f})"
         )
+        if high > noise.DRIFT_RATIO * low:
+            warnings.append(
+                f"**Load changed during the run:** the noise-floor median of the `{stage}` "
+                f"stage ranged from {1e6 * low:.0f} to {1e6 * high:.0f} µs (×{high / low:.2f}) "
+                "between its calibrations: runtimes measured at different moments of it "
+                "(paced or tuned rows beside hot ones, runs side by side) differ by up to "
+                "that factor whatever the solver; rows of one chain set, timed together, "
+                "compare solvers fairly."
+            )
         noisy = [e for e in entries if noise.is_noisy(e)]
         if noisy:
             warnings.append(
