@@ -153,7 +153,7 @@ def test_noise_floor_is_one_clause_and_at_most_one_warning_per_stage(tmp_path: P
     text, warnings = describe_noise([tmp_path])
     assert text.count("solve (2 calibrations, 1 side by side)") == 1
     assert "loop (3 calibrations, 2 side by side)" in text and "×10.00" in text
-    assert len(warnings) == 1 and "2 of the 3" in warnings[0] and "`loop`" in warnings[0]
+    assert len(warnings) == 1 and "2 of its 3" in warnings[0] and "`loop` stage" in warnings[0]
 
 
 def test_noise_floor_warns_when_the_load_changed_during_a_stage(tmp_path: Path) -> None:
@@ -167,5 +167,6 @@ def test_noise_floor_warns_when_the_load_changed_during_a_stage(tmp_path: Path) 
     noise.record(tmp_path, "solve", "before", [70e-6] * 100, 1)  # another tenant came
     text, warnings = describe_noise([tmp_path])
     assert "(40-70)" in text
-    (warning,) = warnings
-    assert "Load changed during the run" in warning and "×1.75" in warning
+    (warning,) = warnings  # one per stage, however many things are wrong with it
+    assert "`solve` stage" in warning and "the load changed during the stage" in warning
+    assert "×1.75" in warning

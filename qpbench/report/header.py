@@ -66,23 +66,25 @@ def describe_noise(dirs: Sequence[Path]) -> tuple[str, list[str]]:
             f"{1e6 * median(medians):.0f} µs ({1e6 * low:.0f}-{1e6 * high:.0f}), p99 up to "
             f"{1e6 * float(worst['p99']):.0f} µs (×{ratio:.2f})"
         )
-        if high > noise.DRIFT_RATIO * low:
-            warnings.append(
-                f"**Load changed during the run:** the noise-floor median of the `{stage}` "
-                f"stage ranged from {1e6 * low:.0f} to {1e6 * high:.0f} µs (×{high / low:.2f}) "
-                "between its calibrations: runtimes measured at different moments of it "
-                "(paced or tuned rows beside hot ones, runs side by side) differ by up to "
-                "that factor whatever the solver; rows of one chain set, timed together, "
-                "compare solvers fairly."
-            )
+        # at most one warning per stage, saying all that is wrong with it
         noisy = [e for e in entries if noise.is_noisy(e)]
+        problems = []
         if noisy:
-            warnings.append(
-                f"**Noisy run:** {len(noisy)} of the {len(entries)} noise-floor calibrations "
-                f"of the `{stage}` stage had a p99 above ×{noise.NOISY_RATIO:g} their median "
-                f"(the worst ×{ratio:.1f}, {worst.get('when', '?')} the stage): its runtimes "
-                "are not reliable to better than that factor."
+            problems.append(
+                f"{len(noisy)} of its {len(entries)} noise-floor calibrations had a p99 above "
+                f"×{noise.NOISY_RATIO:g} their median (the worst ×{ratio:.1f}, "
+                f"{worst.get('when', '?')} the stage): its runtimes are not reliable to better "
+                "than that factor"
             )
+        if high > noise.DRIFT_RATIO * low:
+            problems.append(
+                f"the calibrations' medians ranged from {1e6 * low:.0f} to {1e6 * high:.0f} µs "
+                f"(×{high / low:.2f}): the load changed during the stage, so runtimes measured "
+                "at different moments of it (paced or tuned rows beside hot ones, runs side "
+                "by side) differ by up to that factor whatever the solver"
+            )
+        if problems:
+            warnings.append(f"**Noisy run (`{stage}` stage):** " + "; and ".join(problems) + ".")
     return "; ".join(clauses), warnings
 
 
