@@ -145,7 +145,10 @@ def section_tuned(df: pd.DataFrame | None) -> str | None:
         "Hot rows (one session per chain, steps in order) at `high` (each solver's "
         "defaults + ε = 1e-9) and at `tuned` (the same plus the options `qpbench tune` "
         "chose on training steps, `problems/tuned.json`), on held-out steps only. "
-        "`high / tuned` is the ratio of the medians (> 1: tuning pays).",
+        "`high / tuned` is the ratio of the medians (> 1: tuning pays). The two are "
+        "timed in different stages of the run (the tuned rows after the hot ones), so a "
+        "change of the machine's load between them shows in the ratio: see the range of "
+        "the noise floor in the header.",
         "",
         markdown_table(table, "High against tuned, hot, held-out steps", index=False),
         "",
