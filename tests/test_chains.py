@@ -142,3 +142,17 @@ def test_warm_rows_pass_the_duals(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     np.testing.assert_array_equal(x0, cold.x)
     np.testing.assert_array_equal(duals["y"], cold.y)
     np.testing.assert_array_equal(duals["z"], cold.z)
+
+
+def test_a_gap_in_the_stored_steps_starts_a_chain_of_its_own(tmp_path: Path) -> None:
+    dump = make_dump(tmp_path / "dump", steps=6)
+    for k in (2, 3):  # stored: 0, 1, then 4, 5 (another window)
+        (dump / "toy" / f"step_{k:05d}.npz").unlink()
+    df = _run(dump, tmp_path / "res", ("daqp", "rnn"))
+    for solver, hot in df.sort_values("step").groupby("solver"):
+        assert hot.step.tolist() == [0, 1, 4, 5], solver
+        # a fresh session at 4: its setup recorded, no warm start, and no reopening
+        assert hot.setup_time.notna().tolist() == [True, False, True, False], solver
+        assert hot.warm_started.tolist() == [False, True, False, True], solver
+        assert hot.session_reopens.tolist() == [0, 0, 0, 0], solver
+        assert hot.success.all(), solver

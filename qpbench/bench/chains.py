@@ -317,17 +317,25 @@ class _Session:
         task = self.task
         if self.starter is None:  # the sparse form (9) has no horizon layout: unshifted
             self.starter = WarmStarter(task.warm_mode, layout_from_metadata(meta))
+        new_window = False
         if i == 0 and task.warm is not None:
             self.previous = _solution_from(task.warm, problem)
         elif i > 0 and task.steps is not None and task.steps[i] != task.steps[i - 1] + 1:
-            self.previous = None  # not the step after: nothing to shift
+            # not the step after (another stored window, or a dump of every k-th
+            # step): an MPC loop never jumps, so this step starts a chain of its own,
+            # with a fresh session and no warm start. A session kept across the gap
+            # would start from a far step's state (DAQP's working set, ProxQP's last
+            # result), which no loop has: 30 slow DAQP steps after experiment's 0 -> 5000.
+            self.previous = None
+            self.close()
+            new_window = True
         warm = self.starter(self.previous, problem)
         setup = None
         arm(watchdog, task.time_limit + GRACE, i)
         start = time.perf_counter()
         try:
             if self.session is None:
-                if i > 0:
+                if i > 0 and not new_window:  # a new window is no reopening
                     self.reopens += 1
                 self.session = open_session(
                     self.name, problem, task.options, function=self.function
