@@ -149,7 +149,7 @@ def test_failures_show_as_limit_not_as_the_limit_value(frame: pd.DataFrame) -> N
 
 
 def test_strongest_peer_pools_the_families_at_each_tau() -> None:
-    from qpbench.report.answer import FOCUS, peer_sentences, peers_by_tau
+    from qpbench.report.answer import FOCUS, LoopEvidence, peer_sentences, peers_by_tau
 
     rows = []
     # at τ = 10 ms, two families: "steady" never late on either, "spiky" misses on b
@@ -166,7 +166,7 @@ def test_strongest_peer_pools_the_families_at_each_tau() -> None:
     table = peers_by_tau(mpc_best(df), {"a": TAU, "b": TAU})
     assert list(table["solver"]) == ["steady", "spiky"]  # FOCUS and only_a left out
     assert table.iloc[0]["steps"] == 20 and table.iloc[1]["misses"] == 1
-    (sentence,) = peer_sentences(df)
+    (sentence,) = peer_sentences(LoopEvidence.of(df))
     assert sentence.startswith("τ = 10 ms (`a`, `b`): **steady**, no deadline missed in 20")
     assert "next spiky, 1 of 20 deadlines missed" in sentence
 

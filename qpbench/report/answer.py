@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 
 import pandas as pd
 
 from qpbench.report.levels import level_order, level_tolerances
 from qpbench.report.markdown import eps_text
-from qpbench.report.mpc import HEADLINE_LEVEL, deadline_stats, mpc_best
+from qpbench.report.mpc import HEADLINE_LEVEL, deadline_stats, rank_for_loop
 from qpbench.report.stats import MIN_SUCCESS, family_key
 from qpbench.report.tuned import searched_solvers, tuned_options
 from qpbench.solvers.settings import TUNED
@@ -51,17 +52,39 @@ def _head(family: str, rows: pd.DataFrame, level: str, eps: float | None) -> str
     return f"**`{family}`** ({tau_text}, {level_text})"
 
 
-def family_sentences(df: pd.DataFrame) -> tuple[list[str], str]:
+@dataclass
+class LoopEvidence:
+    """The hot rows and their deadline statistics at the headline level, computed once.
+
+    Attributes
+    ----------
+    hot : the ``hot`` rows of the results.
+    level : the headline level (``high`` if present, else the last level).
+    stats : :func:`~qpbench.report.mpc.deadline_stats` rows at ``level``.
+    ranked : the eligible ones, best first per family (:func:`~qpbench.report.mpc.mpc_best`).
+    """
+
+    hot: pd.DataFrame
+    level: str
+    stats: pd.DataFrame
+    ranked: pd.DataFrame
+
+    @classmethod
+    def of(cls, df: pd.DataFrame) -> LoopEvidence | None:
+        """From the results table; None without hot rows."""
+        hot = df[df["start"] == "hot"] if "start" in df else df.iloc[:0]
+        if hot.empty:
+            return None
+        levels = level_order(hot)
+        level = HEADLINE_LEVEL if HEADLINE_LEVEL in levels else levels[-1]
+        every = deadline_stats(hot)
+        return cls(hot, level, every[every["settings"] == level], rank_for_loop(every, level))
+
+
+def family_sentences(df: pd.DataFrame, ev: LoopEvidence) -> tuple[list[str], str]:
     """One sentence per family with hot rows, and the sentence on :data:`FOCUS`."""
-    hot = df[df["start"] == "hot"] if "start" in df else df.iloc[:0]
-    if hot.empty:
-        return ["No `hot` rows (`qpbench solve --start hot`): no loop verdict."], ""
-    levels = level_order(hot)
-    level = HEADLINE_LEVEL if HEADLINE_LEVEL in levels else levels[-1]
+    level, stats, ranked = ev.level, ev.stats, ev.ranked
     eps = level_tolerances(df).get(level)
-    stats = deadline_stats(hot)
-    stats = stats[stats["settings"] == level]
-    ranked = mpc_best(hot, level)
     sentences, focus = [], []
     for family in sorted(stats["scenario"].unique(), key=family_key):
         rows = stats[stats["scenario"] == family]
@@ -170,17 +193,11 @@ def _tuning_text(solver: str, hot: pd.DataFrame) -> str:
     return "not searched by `qpbench tune` (no option of it trades speed against the result)"
 
 
-def peer_sentences(df: pd.DataFrame) -> list[str]:
+def peer_sentences(ev: LoopEvidence) -> list[str]:
     """One sentence per τ: the strongest peer there, the next one and its tuning."""
-    hot = df[df["start"] == "hot"] if "start" in df else df.iloc[:0]
-    if hot.empty:
-        return []
-    levels = level_order(hot)
-    level = HEADLINE_LEVEL if HEADLINE_LEVEL in levels else levels[-1]
-    stats = deadline_stats(hot)
-    stats = stats[stats["settings"] == level]
-    families = {f: float(r["tau"].max()) for f, r in stats.groupby("scenario")}
-    table = peers_by_tau(mpc_best(hot, level), families)
+    families = {f: float(r["tau"].max()) for f, r in ev.stats.groupby("scenario")}
+    table = peers_by_tau(ev.ranked, families)
+    hot = ev.hot
     sentences = []
     for tau, rows in table.groupby("tau", sort=True):
         first = rows.iloc[0]
@@ -202,7 +219,11 @@ def section_answer(df: pd.DataFrame | None) -> str:
     if df is None or not len(df):
         parts.append("No instance results: no loop verdict.\n")
         return "\n".join(parts)
-    sentences, focus = family_sentences(df)
+    ev = LoopEvidence.of(df)
+    if ev is None:
+        parts.append("No `hot` rows (`qpbench solve --start hot`): no loop verdict.\n")
+        return "\n".join(parts)
+    sentences, focus = family_sentences(df, ev)
     parts.append(
         "Each family's steps in order through one solver session, warm-started from the "
         "previous step, as an MPC loop runs them; a deadline is missed when a step takes "
@@ -213,7 +234,7 @@ def section_answer(df: pd.DataFrame | None) -> str:
     parts.append("\n".join(f"- {s}" for s in sentences) + "\n")
     if focus:
         parts.append(focus + "\n")
-    peers = peer_sentences(df)
+    peers = peer_sentences(ev)
     if peers:
         parts.append(
             "**Strongest peer at each τ** (the best solver other than the RNN, by the "

@@ -204,7 +204,11 @@ def mpc_best(df: pd.DataFrame, level: str = HEADLINE_LEVEL) -> pd.DataFrame:
     deadline misses, then lowest p99 step time, then name. Returns the
     :func:`deadline_stats` rows of the eligible solvers, best first within each family.
     """
-    stats = deadline_stats(df)
+    return rank_for_loop(deadline_stats(df), level)
+
+
+def rank_for_loop(stats: pd.DataFrame, level: str = HEADLINE_LEVEL) -> pd.DataFrame:
+    """:func:`mpc_best` from :func:`deadline_stats` rows already computed."""
     if stats.empty:
         return stats
     stats = stats[(stats["settings"] == level) & (stats["success_feasible"] >= MIN_SUCCESS)]

@@ -22,17 +22,13 @@ from qpbench.solvers.settings_file import DEFAULT_TUNED_FILE, SettingsFileError,
 logger = logging.getLogger(__name__)
 
 
-def tuned_options() -> dict[str, dict]:
-    """The options of ``problems/tuned.json`` per solver (``{}`` if it cannot be read)."""
-    return _params()
-
-
 def searched_solvers() -> set[str]:
     """The solvers ``qpbench tune`` searched for ``problems/tuned.json``."""
     return {str(c.get("solver")) for c in _search().get("candidates", []) if isinstance(c, dict)}
 
 
-def _params() -> dict[str, dict]:
+def tuned_options() -> dict[str, dict]:
+    """The options of ``problems/tuned.json`` per solver (``{}`` if it cannot be read)."""
     try:
         return {
             k: dict(v) for k, v in read_settings_file(DEFAULT_TUNED_FILE).solver_options.items()
@@ -138,7 +134,7 @@ def section_tuned(df: pd.DataFrame | None) -> str | None:
     table = tuned_table(df)
     if table.empty:
         return None
-    params = _params()
+    params = tuned_options()
     lines = [
         "## Tuned level on held-out steps",
         "",

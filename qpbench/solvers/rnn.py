@@ -102,6 +102,7 @@ shape conventions. Missing parts start at zero.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
@@ -370,25 +371,14 @@ def _start_vector(v: Any, size: int) -> np.ndarray:
 def _start_arrays(
     qp: DenseQP, initvals: Any, warm: tuple[Any, Any, Any]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(x, λ, μ)`` to start from, new arrays (non-finite entries not yet zeroed).
+    """``(x, λ, μ)`` to start from, new arrays (non-finite entries not yet zeroed:
+    the converged mode's compiled call does that).
 
     ``warm = (init_y, init_z, init_z_box)`` in qpsolvers' conventions.
     """
-    x = _start_vector(initvals, qp.n)
+    x = _start_vector(initvals, qp.q.shape[0])
     lam = _start_vector(warm[0], qp.b.shape[0])
     mu = join_duals(qp, warm[1], warm[2])
-    return x, lam, mu
-
-
-def _initial_state(
-    qp: DenseQP, initvals: Any, warm: tuple[Any, Any, Any]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(x, λ, μ)`` to start from (new arrays; non-finite entries set to zero).
-
-    ``warm = (init_y, init_z, init_z_box)`` in qpsolvers' conventions.
-    """
-    x, lam, mu = _start_arrays(qp, initvals, warm)
-    zero_nonfinite(x, lam, mu)
     return x, lam, mu
 
 
@@ -583,6 +573,14 @@ _INFO_READ = 1 + max(
 #: show in their solve time.
 _SINGLE_THREAD_N = 64
 _SINGLE_THREAD_NM = 16_384
+_NO_SWITCH = contextlib.nullcontext()
+
+
+def _blas_threads(n: int, m: int) -> contextlib.AbstractContextManager:
+    """One BLAS thread for a problem of ``n`` variables and ``m`` rows, or no switch."""
+    if n >= _SINGLE_THREAD_N or n * m >= _SINGLE_THREAD_NM:
+        return single_threaded_blas()
+    return _NO_SWITCH
 
 
 def rnn_solve_problem(
@@ -672,19 +670,14 @@ def solve_dense(
         invalidate_cache(cache)
     if st.mode != "converged":
         return _solve_realtime(problem, qp, initvals, warm, st, cache, t_start, verbose)
-    # _start_arrays and work_size written out: this runs at every call
     n, me, mi = qp.q.shape[0], qp.b.shape[0], qp.h.shape[0]
-    x = _start_vector(initvals, n)
-    lam = _start_vector(warm[0], me)
-    mu = join_duals(qp, warm[1], warm[2])
+    x, lam, mu = _start_arrays(qp, initvals, warm)
     z = np.empty(mi)
-    if work is None or work.shape[0] != INFO_SIZE + 2 * (n + me + mi):
-        work = np.empty(INFO_SIZE + 2 * (n + me + mi))
+    size = work_size(n, me, mi)
+    if work is None or work.shape[0] != size:
+        work = np.empty(size)
     t_build = time.perf_counter()
-    if n >= _SINGLE_THREAD_N or n * (me + mi) >= _SINGLE_THREAD_NM:
-        with single_threaded_blas():
-            _run_converged(qp, x, lam, mu, z, work, st, cache, unscale)
-    else:
+    with _blas_threads(n, me + mi):
         _run_converged(qp, x, lam, mu, z, work, st, cache, unscale)
     # one conversion of the info slots read here to Python floats (instead of
     # a float() of each numpy scalar)
@@ -739,13 +732,10 @@ def _solve_realtime(
     verbose: bool,
 ) -> qpsolvers.Solution:
     """:func:`solve_dense` in real-time mode (same arguments)."""
-    x, lam, mu = _initial_state(qp, initvals, warm)
+    x, lam, mu = _start_arrays(qp, initvals, warm)
+    zero_nonfinite(x, lam, mu)
     t_build = time.perf_counter()
-    m = qp.b.shape[0] + qp.h.shape[0]
-    if qp.n >= _SINGLE_THREAD_N or qp.n * m >= _SINGLE_THREAD_NM:
-        with single_threaded_blas():
-            info, direction, pseudo_time, substeps = _run_realtime(qp, x, lam, mu, st, cache)
-    else:
+    with _blas_threads(qp.n, qp.b.shape[0] + qp.h.shape[0]):
         info, direction, pseudo_time, substeps = _run_realtime(qp, x, lam, mu, st, cache)
     code = int(info[INFO_STATUS])
     status = "realtime" if code == ST_CONVERGED else _STATUS[code]
