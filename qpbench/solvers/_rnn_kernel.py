@@ -108,6 +108,7 @@ from numba import njit
 from numba.extending import overload
 from numba.np.linalg import _LAPACK, ensure_lapack, get_blas_kind
 
+from ._borrow import borrowed
 from .certificates import data_norms, dual_certificate, primal_certificate
 
 # status codes (info[INFO_STATUS])
@@ -1263,6 +1264,11 @@ def _finish(
 
 
 @njit(cache=True)
+def _keep_alive(owner: np.ndarray) -> None:
+    """Nothing: a use of ``owner`` that keeps it alive up to this call."""
+
+
+@njit(cache=True)
 def _newton_loop(
     qp: tuple,
     y: tuple,
@@ -1308,12 +1314,33 @@ def _newton_loop(
     n = x.shape[0]
     me = lam.shape[0]
     mi = mu.shape[0]
-    res = (np.empty(n), np.empty(me), np.empty(mi), np.empty(mi), np.empty(n))
-    step = (np.empty(n), np.empty(me), np.empty(mi), np.empty(mi))
-    dr = (np.empty(n), np.empty(me))
-    trial = (np.empty(mi), np.empty(mi), np.empty(mi))
-    ds = np.empty(mi)
-    dm = np.empty(mi)
+    # one scratch buffer for the loop, used through borrowed views (no reference
+    # counts in the helpers); ``scratch`` itself is kept alive to the end
+    scratch = np.empty(4 * n + 3 * me + 9 * mi + _NONMONOTONE)
+    buf = borrowed(scratch)
+    o1 = n + me
+    o2 = o1 + mi
+    o3 = o2 + mi
+    o4 = o3 + n
+    res = (buf[:n], buf[n:o1], buf[o1:o2], buf[o2:o3], buf[o3:o4])
+    o5 = o4 + n
+    o6 = o5 + me
+    o7 = o6 + mi
+    o8 = o7 + mi
+    step = (buf[o4:o5], buf[o5:o6], buf[o6:o7], buf[o7:o8])
+    o9 = o8 + n
+    o10 = o9 + me
+    dr = (buf[o8:o9], buf[o9:o10])
+    o11 = o10 + mi
+    o12 = o11 + mi
+    o13 = o12 + mi
+    trial = (buf[o10:o11], buf[o11:o12], buf[o12:o13])
+    o14 = o13 + mi
+    o15 = o14 + mi
+    ds = buf[o13:o14]
+    dm = buf[o14:o15]
+    hist = buf[o15 : o15 + _NONMONOTONE]
+    hist[:] = -math.inf
     dx, dlam, dmu, _ = step
     # a proximal subproblem may span several calls (resumed solves)
     start = info[INFO_SUB_START]
@@ -1323,7 +1350,6 @@ def _newton_loop(
     # Anal. 1986): a step is accepted against the largest merit of the last
     # _NONMONOTONE steps, so that the Newton step may cross the kinks of many
     # rows at once instead of being cut back to the first one
-    hist = np.full(_NONMONOTONE, -math.inf)
     k_hist = 0
     # a Schur complement that needed a regularization is usually followed by
     # similar ones in the same subproblem: start their factorization there
@@ -1448,6 +1474,7 @@ def _newton_loop(
             dir_out[n + me + i] = dmu[i]
     _finish(qp, y, res[4], info, status, (e_inf, prim, dual, gap))
     info[INFO_OUTER] = outer
+    _keep_alive(scratch)  # the owner of the borrowed views, released after this
     return status
 
 
@@ -1470,17 +1497,29 @@ def rnn_newton(
     = (t1, t2, t3)``; ``info`` (see ``INFO_*``), ``dir_out`` (last step) and
     ``cache`` (see :func:`new_cache`) as for :func:`rnn_prox`.
     """
+    # views without reference counts: the caller owns every array for the call
+    qp = borrowed(qp)
+    y = borrowed(y)
+    target = borrowed(target)
+    info = borrowed(info)
+    dir_out = borrowed(dir_out)
+    cache = borrowed(cache)
     P, _q, A, _b, G, h = qp
-    live = np.ones(h.shape[0], dtype=np.bool_)
+    live_owner = np.ones(h.shape[0], dtype=np.bool_)
+    live = borrowed(live_owner)
     info[INFO_REG_P] = _factor_p(P, 0.0, cache)
     _start_call(A, G, cache, False)
     info[INFO_RESUME] = 0.0  # a new target: nothing to resume
     tols = (tol_e, 0.0, 0.0, 0.0, False, 0.0, False)
     n, me, mi = y[0].shape[0], y[1].shape[0], y[2].shape[0]
-    unscale = (np.ones(n), np.ones(me), np.ones(mi), 1.0)
+    ones_owner = np.ones(n + me + mi)
+    ones = borrowed(ones_owner)
+    unscale = (ones[:n], ones[n : n + me], ones[n + me :], 1.0)
     _newton_loop(
         qp, y, y, 0.0, 0.0, target, live, eta, tols, max_iter, info, dir_out, cache, unscale
     )
+    _keep_alive(live_owner)
+    _keep_alive(ones_owner)
 
 
 @njit(cache=True)
@@ -1559,13 +1598,16 @@ def rnn_prox(
     me = lam.shape[0]
     mi = mu.shape[0]
     eps_p, eps_d, eps_g = eps
-    live = np.empty(mi, dtype=np.bool_)
+    live_owner = np.empty(mi, dtype=np.bool_)
+    zeros_owner = np.zeros(n + me + mi)
+    live = borrowed(live_owner)  # kept alive to the end (see _keep_alive)
     absent_rows(G, h, eps_p, live)
     for i in range(mi):
         if not live[i]:
             mu[i] = 0.0
             mb[i] = 0.0
-    zeros = (np.zeros(n), np.zeros(me), np.zeros(mi))
+    zs = borrowed(zeros_owner)
+    zeros = (zs[:n], zs[n : n + me], zs[n + me :])
     resumed = info[INFO_ITERS] > 0.0  # a later call of one solve (info carried over)
     if info[INFO_PHASE] == 0.0:
         # P is factored by the loop when its first step is needed: a state
@@ -1577,6 +1619,8 @@ def rnn_prox(
             2 if resumed else 1,
         )  # fmt: skip
         if status == ST_CONVERGED or (status == ST_MAX_ITER and budget == max_iter):
+            _keep_alive(live_owner)
+            _keep_alive(zeros_owner)
             return
         info[INFO_PHASE] = 1.0
         info[INFO_RESUME] = 0.0  # phase 1's loop is not resumed by phase 2
@@ -1647,6 +1691,8 @@ def rnn_prox(
         info[INFO_SUB_GRAD0] = info[INFO_GRAD_STEPS]
         inner_tol = max(_INNER_TOL_MIN, min(inner_tol * _INNER_DECREASE, info[INFO_OUTER]))
     info[INFO_INNER_TOL] = inner_tol
+    _keep_alive(live_owner)
+    _keep_alive(zeros_owner)
 
 
 #: Layout of the ``work`` array of :func:`rnn_converged_call`: ``info``
@@ -1710,6 +1756,15 @@ def rnn_converged_call(
     cache, unscale :
         As for :func:`rnn_prox`.
     """
+    # views without reference counts: the caller owns every array for the call
+    qp = borrowed(qp)
+    x = borrowed(x)
+    lam = borrowed(lam)
+    mu = borrowed(mu)
+    z = borrowed(z)
+    work = borrowed(work)
+    cache = borrowed(cache)
+    unscale = borrowed(unscale)
     n = x.shape[0]
     me = lam.shape[0]
     mi = mu.shape[0]
