@@ -158,6 +158,9 @@ _NONMONOTONE = 10  # merits of the last steps the line search compares against
 # rows of a triangular solve at least this long use BLAS' dot product (faster
 # for long rows, slower than a plain loop for short ones)
 _DOT_MIN = 128
+# matrices of at most this many entries are multiplied by plain loops (a BLAS
+# call through numba costs ~0.1 µs, an allocated result as much again)
+_SMALL_MV = 128
 # the L⁻¹ rows of the rows entering a Schur complement are computed together,
 # the right-hand sides contiguous: below _BLOCK_N variables by a column-wise
 # forward substitution whose every column takes the operations of _fwd in the
@@ -246,6 +249,49 @@ def _axpy_rows(M: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
         if c != 0.0:
             for j in range(out.shape[0]):
                 out[j] += c * M[i, j]
+
+
+@njit(cache=True)
+def _mv(M: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+    """``out = M v`` into ``out`` (``M`` C-contiguous): BLAS, or loops for a small ``M``."""
+    k, n = M.shape
+    if k * n <= _SMALL_MV:
+        for i in range(k):
+            t = 0.0
+            for j in range(n):
+                t += M[i, j] * v[j]
+            out[i] = t
+    else:
+        np.dot(M, v, out)
+
+
+@njit(cache=True)
+def _mtv(M: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+    """``out = Mᵀ v`` into ``out`` (``M`` C-contiguous): BLAS, or loops for a small ``M``."""
+    k, n = M.shape
+    if k * n <= _SMALL_MV:
+        out[:] = 0.0
+        for i in range(k):
+            c = v[i]
+            for j in range(n):
+                out[j] += c * M[i, j]
+    else:
+        np.dot(M.T, v, out)
+
+
+@njit(cache=True)
+def _mtv_sub(M: np.ndarray, v: np.ndarray, out: np.ndarray, tmp: np.ndarray) -> None:
+    """``out -= Mᵀ v`` (``tmp``: scratch of ``out``'s size, for the BLAS case)."""
+    k, n = M.shape
+    if k * n <= _SMALL_MV:
+        for i in range(k):
+            c = v[i]
+            for j in range(n):
+                out[j] -= c * M[i, j]
+    else:
+        np.dot(M.T, v, tmp)
+        for j in range(n):
+            out[j] -= tmp[j]
 
 
 @njit(cache=True)
@@ -725,10 +771,16 @@ def _add_rows(A: np.ndarray, G: np.ndarray, rows: np.ndarray, k: int, cache: tup
     in_gram = cache[C_IN_GRAM]
     members = cache[C_MEMBERS]
     n = L.shape[0]
-    new = np.empty(k, dtype=np.int64)
+    nn = 0
+    for t in range(k):
+        if not in_gram[rows[t]]:
+            nn += 1
+    if nn == 0:
+        return  # (most steps: no allocation)
+    new = np.empty(nn, dtype=np.int64)
+    need = np.empty(nn, dtype=np.int64)
     nn = 0
     nv = 0
-    need = np.empty(k, dtype=np.int64)
     for t in range(k):
         i = rows[t]
         if in_gram[i]:
@@ -738,8 +790,6 @@ def _add_rows(A: np.ndarray, G: np.ndarray, rows: np.ndarray, k: int, cache: tup
         if not have[i]:
             need[nv] = i
             nv += 1
-    if nn == 0:
-        return
     if nv > 0:
         if cache[C_CHORD][CH_ACTIVE] == 1.0:
             # a chord: rows of L⁻¹ by one matrix product with the kept inverse
@@ -832,7 +882,7 @@ def _residuals(
     n = x.shape[0]
     me = lam.shape[0]
     mi = mu.shape[0]
-    np.dot(P, x, Px)  # into the buffer: no temporary (the same BLAS call)
+    _mv(P, x, Px)  # into the buffer: no temporary
     prim = 0.0
     # the gap xᵀPx + qᵀx + bᵀλ + hᵀμ₊ is evaluated as the equal sum of small
     # terms xᵀr_d - λᵀ(Ax - b) + μ₊ᵀ(h - Gx) (r_d the dual residual with μ₊),
@@ -845,7 +895,7 @@ def _residuals(
         size += abs(x[j] * Px[j]) + abs(x[j] * q[j])
     if me > 0:
         _axpy_rows(A, lam, r1)
-        np.dot(A, x, r2)  # into the buffer (no temporaries), then r2 - b in place
+        _mv(A, x, r2)  # into the buffer (no temporaries), then r2 - b in place
         for i in range(me):
             r2[i] -= b[i]
             prim = max(prim, abs(r2[i]) * u_a[i])
@@ -853,7 +903,7 @@ def _residuals(
             size += abs(b[i] * lam[i])
     negative = False
     if mi > 0:
-        np.dot(G, x, s)  # G x into the buffer, then h - G x in place
+        _mv(G, x, s)  # G x into the buffer, then h - G x in place
         for i in range(mi):
             s[i] = h[i] - s[i]
             if live[i]:
@@ -955,20 +1005,22 @@ def _chord_refine(
     if prev == 0.0:
         return 0.0
     r = np.empty(n)
+    u1 = np.empty(n)
+    rhs = np.empty(nb)
     worst = 0.0
     for _ in range(_CHORD_ITERS):
-        r[:] = dP @ delta
+        _mv(dP, delta, r)
         for j in range(n):
             r[j] = -r[j]
-        u1 = Li @ r
+        _mv(Li, r, u1)
         if nb > 0:
-            rhs = v_s @ u1
+            _mv(v_s, u1, rhs)
             _fwd(Ls, rhs, rhs)
             _bwd_lower(Ls, rhs)
-            u1 -= v_s.T @ rhs
+            _mtv_sub(v_s, rhs, u1, delta)  # (delta as scratch: rewritten below)
             for i in range(nb):
                 nu[i] += rhs[i]
-        delta[:] = Li.T @ u1
+        _mtv(Li, u1, delta)
         size = 0.0
         dxn = 0.0
         for j in range(n):
@@ -997,6 +1049,7 @@ def _newton_direction(
     step: tuple,
     reg_hint: float,
     ws: tuple,
+    scratch: tuple,
 ) -> float:
     """Newton direction ``S_σ d = -r`` into ``step = (dx, dλ, dμ, Gdx)``.
 
@@ -1004,7 +1057,8 @@ def _newton_direction(
     ``reg_hint > 0`` (the regularization the previous step needed) starts the
     factorization at that regularization instead of trying none first.
     ``ws`` is the workspace part of the cache (:func:`new_cache`), made
-    invalid by the Newton loop when it starts.
+    invalid by the Newton loop when it starts. ``scratch = (idx, f1, u1, tmp,
+    rhs, nu)``: int64 ``me + mi``, float ``n, n, n, me + mi, me + mi``.
 
     While the factor of ``P`` is a chord (``cache[C_CHORD][CH_ACTIVE]``, see
     :func:`_factor_p`), the direction is refined to the current ``P`` by
@@ -1020,10 +1074,11 @@ def _newton_direction(
     me = dlam.shape[0]
     mi = dmu.shape[0]
     chord = cache[C_CHORD]
-    idx = np.empty(me + mi, dtype=np.int64)
+    idx, f1, u1, tmp, rhs_buf, nu_buf = scratch
     for i in range(me):
         idx[i] = i
-    f1 = -r1
+    for j in range(n):
+        f1[j] = -r1[j]
     ns = 0
     for i in range(mi):
         if not live[i]:
@@ -1067,11 +1122,11 @@ def _newton_direction(
         is_chord = chord[CH_ACTIVE] == 1.0
         dP, Li = _chord_parts(cache)
         if is_chord:
-            u1 = Li @ f1
+            _mv(Li, f1, u1)
         else:
-            u1 = np.empty(n)
             _fwd(L, f1, u1)
-        rhs = v_s @ u1 if nb > 0 else np.zeros(0)
+        rhs = rhs_buf[:nb]
+        _mv(v_s, u1, rhs)
         for i in range(me):
             shift[i] = sigma
             rhs[i] += r2[i]
@@ -1083,15 +1138,14 @@ def _newton_direction(
             reg_s = _chol_shifted(gram_s, shift, Ls, reg_hint, True)
         else:
             reg_s = _chol_shifted(gram_s, shift, Ls, 1e-13, False)
-        nu = np.empty(nb)
+        nu = nu_buf[:nb]
         _fwd(Ls, rhs, nu)
         _bwd_lower(Ls, nu)
-        if nb > 0:
-            u1 -= v_s.T @ nu
+        _mtv_sub(v_s, nu, u1, tmp)
         if not is_chord:
             _bwd(LT, u1, dx)
             break
-        dx[:] = Li.T @ u1
+        _mtv(Li, u1, dx)
         ratio = _chord_refine(dP, Li, v_s, Ls, dx, nu)
         chord[CH_RATIO] = ratio
         if ratio <= _CHORD_MAX_RATIO:
@@ -1106,8 +1160,7 @@ def _newton_direction(
         state[1] = 0
     for i in range(me):
         dlam[i] = nu[i]
-    if mi > 0:
-        Gdx[:] = G @ dx
+    _mv(G, dx, Gdx)
     k = 0
     for i in range(mi):
         if k < ns and idx[me + k] == me + i:
@@ -1164,13 +1217,15 @@ def _direction_effect(
     """Change of the (affine) blocks ``e1, e2`` of ``e_σ`` along ``step``."""
     P, _q, A, _b, G, _h = qp
     dx, dlam, dmu, _Gdx = step
-    dr1[:] = P @ dx
+    _mv(P, dx, dr1)
     if sigma_x != 0.0:
         for j in range(dx.shape[0]):
             dr1[j] += sigma_x * dx[j]
     if A.shape[0] > 0:
         _axpy_rows(A, dlam, dr1)
-        dr2[:] = A @ dx - sigma * dlam
+        _mv(A, dx, dr2)
+        for i in range(dr2.shape[0]):
+            dr2[i] -= sigma * dlam[i]
     _axpy_rows(G, dmu, dr1)
 
 
@@ -1316,7 +1371,9 @@ def _newton_loop(
     mi = mu.shape[0]
     # one scratch buffer for the loop, used through borrowed views (no reference
     # counts in the helpers); ``scratch`` itself is kept alive to the end
-    scratch = np.empty(4 * n + 3 * me + 9 * mi + _NONMONOTONE)
+    m = me + mi
+    scratch = np.empty(7 * n + 5 * me + 11 * mi + _NONMONOTONE)
+    iscratch = np.empty(m, dtype=np.int64)
     buf = borrowed(scratch)
     o1 = n + me
     o2 = o1 + mi
@@ -1339,8 +1396,18 @@ def _newton_loop(
     o15 = o14 + mi
     ds = buf[o13:o14]
     dm = buf[o14:o15]
-    hist = buf[o15 : o15 + _NONMONOTONE]
+    o16 = o15 + _NONMONOTONE
+    hist = buf[o15:o16]
     hist[:] = -math.inf
+    o17 = o16 + n
+    o18 = o17 + n
+    o19 = o18 + n
+    o20 = o19 + m
+    # the Newton direction's scratch (see _newton_direction)
+    nd = (
+        borrowed(iscratch), buf[o16:o17], buf[o17:o18], buf[o18:o19], buf[o19:o20],
+        buf[o20 : o20 + m],
+    )  # fmt: skip
     dx, dlam, dmu, _ = step
     # a proximal subproblem may span several calls (resumed solves)
     start = info[INFO_SUB_START]
@@ -1426,7 +1493,7 @@ def _newton_loop(
         info[INFO_ITERS] += 1
 
         _jac_diag(res[3], mu, eta, sigma, ds, dm)
-        reg_s = _newton_direction(qp, sigma, res, ds, dm, live, cache, step, reg_hint, ws)
+        reg_s = _newton_direction(qp, sigma, res, ds, dm, live, cache, step, reg_hint, ws, nd)
         if not strict:
             # every _REG_RETRY-th step tries without regularization again
             reg_hint = max(reg_s, 0.0) if info[INFO_ITERS] % _REG_RETRY != 0 else 0.0
@@ -1474,7 +1541,8 @@ def _newton_loop(
             dir_out[n + me + i] = dmu[i]
     _finish(qp, y, res[4], info, status, (e_inf, prim, dual, gap))
     info[INFO_OUTER] = outer
-    _keep_alive(scratch)  # the owner of the borrowed views, released after this
+    _keep_alive(scratch)  # the owners of the borrowed views, released after this
+    _keep_alive(iscratch)
     return status
 
 
