@@ -161,6 +161,8 @@ _DOT_MIN = 128
 # matrices of at most this many entries are multiplied by plain loops (a BLAS
 # call through numba costs ~0.1 µs, an allocated result as much again)
 _SMALL_MV = 128
+# slack updates s ← s - α G dx between two exact evaluations h - G x
+_SLACK_UPDATES = 4
 # the L⁻¹ rows of the rows entering a Schur complement are computed together,
 # the right-hand sides contiguous: below _BLOCK_N variables by a column-wise
 # forward substitution whose every column takes the operations of _fwd in the
@@ -858,8 +860,13 @@ def _residuals(
     eta: float,
     res: tuple,
     unscale: tuple,
+    s_known: bool = False,
 ) -> tuple[float, float, float, float, float, float, float]:
     """Residual ``r = e_σ(y; ȳ) - t`` into ``res = (r1, r2, r3, ŝ, Px)``.
+
+    ``s_known`` (only with ``σ = 0``): ``res[3]`` already holds the slack
+    ``s = h - G x`` of this ``x`` (updated along the last step by the Newton
+    loop), so the product ``G x`` is skipped.
 
     Returns ``(merit, e_inf, prim, dual, gap, outer, gap_margin)``: ``½‖r‖²``,
     ``‖r‖∞``, the primal residual, the dual residual and duality gap with
@@ -903,9 +910,11 @@ def _residuals(
             size += abs(b[i] * lam[i])
     negative = False
     if mi > 0:
-        _mv(G, x, s)  # G x into the buffer, then h - G x in place
+        if not s_known:
+            _mv(G, x, s)  # G x into the buffer, then h - G x in place
+            for i in range(mi):
+                s[i] = h[i] - s[i]
         for i in range(mi):
-            s[i] = h[i] - s[i]
             if live[i]:
                 prim = max(prim, -s[i] * u_g[i])
                 if mu[i] > 0.0:
@@ -1438,9 +1447,14 @@ def _newton_loop(
         cache[C_WS_SHIFT],
     )
     ws[1][1] = 0  # the kept Gram block may be stale: L or the Gram entries may have changed
+    # with σ = 0 the slack after a step is s - α G dx (the step's G dx is known),
+    # which saves the residual evaluation's product G x; recomputed exactly at
+    # the start and after every _SLACK_UPDATES updates (round-off)
+    s_known = False
+    s_updates = 0
     while True:
         merit, e_inf, prim, dual, gap, outer, gap_margin = _residuals(
-            qp, y, ybar, sigma, sigma_x, target, live, eta, res, unscale
+            qp, y, ybar, sigma, sigma_x, target, live, eta, res, unscale, s_known
         )
         if info[INFO_SUB_OUTER0] < 0.0:
             info[INFO_SUB_OUTER0] = outer
@@ -1539,6 +1553,15 @@ def _newton_loop(
         for i in range(mi):
             mu[i] += alpha * dmu[i]
             dir_out[n + me + i] = dmu[i]
+        s_known = sigma == 0.0 and s_updates < _SLACK_UPDATES
+        if s_known:
+            s_hat = res[3]
+            g_dx = step[3]
+            for i in range(mi):
+                s_hat[i] -= alpha * g_dx[i]
+            s_updates += 1
+        else:
+            s_updates = 0
     _finish(qp, y, res[4], info, status, (e_inf, prim, dual, gap))
     info[INFO_OUTER] = outer
     _keep_alive(scratch)  # the owners of the borrowed views, released after this
