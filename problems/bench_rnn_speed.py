@@ -19,6 +19,11 @@ shared):
   steps after the first (which has no previous step: a cold start), the
   number of steps over 0.5 ms, and the worst ``x`` error against the
   reference (every step);
+- where the hot step's time goes beyond the floor: the *cold floor* (the
+  floor's arithmetic on each step's own ``P`` and ``G`` in the chain's order,
+  so that they come from memory as in the chain; median over the steps) and
+  the hot chain again with each step's ``P`` and ``G`` read just before its
+  timed solve (data in cache), both in floors;
 - the small MPC set (:mod:`small_mpc`, 16-400 variables) at 1e-6: solved
   count and shifted geometric mean (1 ms shift) of every solver, each problem
   timed as the median of ``--passes`` cold calls after one warm-up call of
@@ -107,8 +112,27 @@ def zero_iterations(problem: qpsolvers.Problem, repeats: int = 2000) -> tuple[fl
     return float(np.median(t)), int(check.extras["iterations"])
 
 
-def hot_chain(window, passes: int) -> tuple[np.ndarray, float]:
-    """Per-step median [s] over ``passes`` of the hot RNN chain, and the worst x error."""
+def cold_floor(problems: list[qpsolvers.Problem], passes: int) -> float:
+    """Median [s] over the steps of the floor's work on each step's own data, in order."""
+    x = np.linspace(-1.0, 1.0, problems[0].P.shape[0])
+    steps = np.empty((passes, len(problems)))
+    for p in range(passes):
+        for k, problem in enumerate(problems):
+            P, G = problem.P, problem.G
+            start = time.perf_counter()
+            np.linalg.cholesky(P)
+            G @ x
+            P @ x
+            steps[p, k] = time.perf_counter() - start
+    return float(np.median(np.median(steps, axis=0)))
+
+
+def hot_chain(window, passes: int, in_cache: bool = False) -> tuple[np.ndarray, float]:
+    """Per-step median [s] over ``passes`` of the hot RNN chain, and the worst x error.
+
+    ``in_cache``: each step's ``P`` and ``G`` are read (summed) just before its
+    timed solve, so the solve finds them in the cache.
+    """
     settings = SOLVERS["rnn"].settings(LEVELS["high"], 10.0)
     refs = [solve_reference(p).solution.x for p in window.problems]
     steps = np.empty((passes, len(window.problems)))
@@ -118,7 +142,11 @@ def hot_chain(window, passes: int) -> tuple[np.ndarray, float]:
         starter = WarmStarter(DEFAULT_WARM_MODE, window.layout)
         previous = None
         for k, problem in enumerate(window.problems):
-            solution = session.solve(problem, starter(previous, problem))
+            warm = starter(previous, problem)
+            if in_cache:
+                problem.P.sum()
+                problem.G.sum()
+            solution = session.solve(problem, warm)
             steps[p, k] = session.timing.step
             previous = solution if solution.found else None
             err = np.inf if solution.x is None else float(np.max(np.abs(solution.x - refs[k])))
@@ -213,7 +241,17 @@ def main(argv: list[str] | None = None) -> int:
         f"p99 {p99 * 1e3:.3f} ms (target < 0.5), {int(np.sum(warm > 5e-4))}/{warm.size} "
         f"steps over 0.5 ms, worst x error {worst:.1e} (target <= 1e-9)"
     )
-    print(f"floor again: {floor_time(mid) * 1e6:.1f} us")
+    cold = cold_floor(window.problems, args.passes)
+    cached, _ = hot_chain(window, args.passes, in_cache=True)
+    floor = statistics.median([floor, floor_time(mid)])
+    cached_med = float(np.median(cached[1:]))
+    print(
+        f"beyond the floor: cold floor (the floor's work on each step's own P and G, "
+        f"in order) {cold * 1e6:.1f} us = {cold / floor:.2f} floors; hot median "
+        f"= {med / cold:.2f} cold floors; with each step's P and G in cache: "
+        f"{cached_med * 1e3:.3f} ms = {cached_med / floor:.2f} floors"
+    )
+    print(f"floor (median of its measurements in this run): {floor * 1e6:.1f} us")
     table = small_mpc(args.passes)
     best = min(v[2] for s, v in table.items() if s != "rnn")
     print(f"small MPC set at 1e-6 (shifted geometric mean, {SHIFT * 1e3:g} ms shift):")

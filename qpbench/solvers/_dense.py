@@ -280,10 +280,13 @@ def split_duals(
     return z, z_box
 
 
-def join_duals(qp: DenseQP, z: np.ndarray | None, z_box: np.ndarray | None) -> np.ndarray:
-    """Inverse of :func:`split_duals`: folded multipliers from ``z``, ``z_box``.
+def join_duals(
+    qp: DenseQP, z: np.ndarray | None, z_box: np.ndarray | None, clip: bool = True
+) -> np.ndarray:
+    """Inverse of :func:`split_duals`: folded multipliers from ``z``, ``z_box``, a new array.
 
-    Missing parts are zero; negative parts are clipped to zero.
+    Missing parts are zero; negative parts are clipped to zero (``np.maximum(·,
+    0)``), unless ``clip`` is False (for a caller that clips them itself).
     """
     if z is None and z_box is None:
         return np.zeros(qp.h.shape[0])  # a cold start (np.maximum of zeros is zeros)
@@ -295,7 +298,8 @@ def join_duals(qp: DenseQP, z: np.ndarray | None, z_box: np.ndarray | None) -> n
         and z.dtype == np.float64
         and z.shape == (k,)
     ):
-        return np.maximum(z, 0.0)  # every row is one of G's
+        # every row is one of G's (the copy: ~0.2 µs at 588 rows, the ufunc ~1.2)
+        return np.maximum(z, 0.0) if clip else z.copy()
     mu = np.zeros(qp.h.shape[0])
     if z is not None and qp.n_g > 0:
         z = np.asarray(z, dtype=np.float64).reshape(-1)
@@ -308,7 +312,7 @@ def join_duals(qp: DenseQP, z: np.ndarray | None, z_box: np.ndarray | None) -> n
         nl = qp.lb_idx.shape[0]
         mu[k : k + nl] = -zb[qp.lb_idx]
         mu[k + nl :] = zb[qp.ub_idx]
-    return np.maximum(mu, 0.0)
+    return np.maximum(mu, 0.0) if clip else mu
 
 
 def residuals(

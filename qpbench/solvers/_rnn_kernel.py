@@ -1828,7 +1828,8 @@ def rnn_converged_call(
         ``(P, q, A, b, G, h)``, C-contiguous float64.
     x, lam, mu :
         The state ``(x, λ, μ)``, updated in place. With ``first`` they hold the
-        initial state (non-finite entries are set to zero here).
+        initial state (non-finite entries are set to zero and negative
+        multipliers to +0 here, as ``np.maximum(μ, 0)``).
     z :
         Receives ``μ₊`` (``np.maximum(μ, 0)``, bitwise, NaN kept) of the final state.
     work :
@@ -1870,6 +1871,9 @@ def rnn_converged_call(
         info[:] = 0.0
         direction[:] = 0.0
         zero_nonfinite(x, lam, mu)
+        for i in range(mi):
+            if mu[i] <= 0.0:
+                mu[i] = 0.0  # np.maximum(μ, 0) of the start, bitwise (-0.0 becomes +0.0)
         xb[:] = x
         lb[:] = lam
         mb[:] = mu

@@ -369,16 +369,18 @@ def _start_vector(v: Any, size: int) -> np.ndarray:
 
 
 def _start_arrays(
-    qp: DenseQP, initvals: Any, warm: tuple[Any, Any, Any]
+    qp: DenseQP, initvals: Any, warm: tuple[Any, Any, Any], clip: bool = True
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(x, λ, μ)`` to start from, new arrays (non-finite entries not yet zeroed:
     the converged mode's compiled call does that).
 
-    ``warm = (init_y, init_z, init_z_box)`` in qpsolvers' conventions.
+    ``warm = (init_y, init_z, init_z_box)`` in qpsolvers' conventions. ``clip``
+    False: the negative entries of ``μ`` are left for the caller to clip (the
+    converged mode's compiled call does).
     """
     x = _start_vector(initvals, qp.q.shape[0])
     lam = _start_vector(warm[0], qp.b.shape[0])
-    mu = join_duals(qp, warm[1], warm[2])
+    mu = join_duals(qp, warm[1], warm[2], clip)
     return x, lam, mu
 
 
@@ -419,6 +421,7 @@ def _run_converged(
     tol = st.eps_abs if st.eps_rel <= 0.0 else _tolerance(qp, st)
     if st.scaling > 0:
         zero_nonfinite(x, lam, mu)  # before scaling, as the unscaled start
+        np.maximum(mu, 0.0, out=mu)
         data_qp, d, e_a, e_g, c = equilibrate(qp, st.scaling)
         x /= d
         lam *= c / e_a
@@ -477,7 +480,21 @@ def _run_converged(
 _FLOP_RATE = 2e8
 
 
+_FIRST_CHUNK: dict[tuple[int, int, float], int] = {}
+
+
 def _first_chunk(qp: DenseQP, time_limit: float) -> int:
+    """:func:`_chunk_for` of the problem's sizes (cached: it runs every timed solve)."""
+    key = (qp.q.shape[0], qp.b.shape[0] + qp.h.shape[0], time_limit)
+    chunk = _FIRST_CHUNK.get(key)
+    if chunk is None:
+        chunk = _chunk_for(*key)
+        if len(_FIRST_CHUNK) < 256:
+            _FIRST_CHUNK[key] = chunk
+    return chunk
+
+
+def _chunk_for(n: int, m: int, time_limit: float) -> int:
     """Newton steps of a timed solve's first kernel call (5 to 50).
 
     As many as take at most a tenth of ``time_limit`` at a pessimistic rate
@@ -485,7 +502,6 @@ def _first_chunk(qp: DenseQP, time_limit: float) -> int:
     step): the RHC QPs then finish in one call, a large problem still checks
     its time every few steps.
     """
-    n, m = qp.n, qp.b.shape[0] + qp.h.shape[0]
     flops = n**3 / 3.0 + n * n * m + n * m * min(m, n) + 1.0
     return int(min(max(0.1 * time_limit * _FLOP_RATE / flops, 5), PHASE1_ITERS))
 
@@ -671,7 +687,7 @@ def solve_dense(
     if st.mode != "converged":
         return _solve_realtime(problem, qp, initvals, warm, st, cache, t_start, verbose)
     n, me, mi = qp.q.shape[0], qp.b.shape[0], qp.h.shape[0]
-    x, lam, mu = _start_arrays(qp, initvals, warm)
+    x, lam, mu = _start_arrays(qp, initvals, warm, clip=False)  # the kernel clips μ
     z = np.empty(mi)
     size = work_size(n, me, mi)
     if work is None or work.shape[0] != size:
