@@ -83,13 +83,21 @@ a ``P`` bitwise (or numerically) equal to ``P_ref``. On the RHC
 experiment's hot chain (n = 84, 588 rows, one Newton step a call) a chord
 call has no Cholesky of ``P``, no ``L⁻¹`` rows but those of the rows new to
 the Gram set (about 3 a call) and no Gram entries but theirs; what is left is
-the Schur factor, two residual evaluations, ``G dx`` and one or two
-refinement steps, ~90 µs of arithmetic with its data in cache. In the
-session it takes ~145 µs (median, cycle counters in the kernel): every
-step's ``G`` (395 kB) and ``P`` arrive from memory, so the first residual
-evaluation takes ~41 µs against ~12 µs for the same evaluation after the
-step, and the cache's arrays (``L⁻¹``, ``ΔP``, Gram rows, kept rows) are
-read cold as well (adding the ~3 rows: ~17 µs).
+the Schur factor, a residual evaluation, ``G dx``, one or two refinement
+steps and the residual after the step (without ``G x``: with ``σ = 0`` the
+slack is updated along the step, ``s - α G dx``, and evaluated exactly again
+every few steps). Measured with cycle counters in an instrumented copy, on
+this 2-core host: ~80 µs a call (median), of which the first residual
+evaluation ~19 µs (every step's ``G``, 395 kB, and ``P`` arrive from memory:
+the same product on data in cache takes ~5 µs), the Newton direction ~42 µs
+(``L⁻¹`` rows and Gram entries of the ~3 rows new to the set ~12, the Schur
+factor ~8, refinement ~9, ``G dx`` ~7) and the residual after the step ~4.
+
+Reference counts: every array passed between compiled functions is normally
+incref'd and decref'd (atomic operations, several hundred a Newton step with
+the cache's 17 arrays); the entries take *borrowed* views of their
+arguments and the Newton loop's scratch (:mod:`._borrow`), for which both
+are a null test.
 
 Resumption carries the whole state: a Newton loop cut by ``max_iter`` leaves
 its line-search history, stall count and regularization hint in ``info``
