@@ -1336,6 +1336,12 @@ def _finish(
 
 
 @njit(cache=True)
+def _take(buf: np.ndarray, start: int, size: int) -> tuple[np.ndarray, int]:
+    """The view ``buf[start : start + size]`` and the offset after it."""
+    return buf[start : start + size], start + size
+
+
+@njit(cache=True)
 def _keep_alive(owner: np.ndarray) -> None:
     """Nothing: a use of ``owner`` that keeps it alive up to this call."""
 
@@ -1392,40 +1398,35 @@ def _newton_loop(
     scratch = np.empty(7 * n + 5 * me + 11 * mi + _NONMONOTONE)
     iscratch = np.empty(m, dtype=np.int64)
     buf = borrowed(scratch)
-    o1 = n + me
-    o2 = o1 + mi
-    o3 = o2 + mi
-    o4 = o3 + n
-    res = (buf[:n], buf[n:o1], buf[o1:o2], buf[o2:o3], buf[o3:o4])
-    o5 = o4 + n
-    o6 = o5 + me
-    o7 = o6 + mi
-    o8 = o7 + mi
-    step = (buf[o4:o5], buf[o5:o6], buf[o6:o7], buf[o7:o8])
-    o9 = o8 + n
-    o10 = o9 + me
-    dr = (buf[o8:o9], buf[o9:o10])
-    o11 = o10 + mi
-    o12 = o11 + mi
-    o13 = o12 + mi
-    trial = (buf[o10:o11], buf[o11:o12], buf[o12:o13])
-    o14 = o13 + mi
-    o15 = o14 + mi
-    ds = buf[o13:o14]
-    dm = buf[o14:o15]
-    o16 = o15 + _NONMONOTONE
-    hist = buf[o15:o16]
+    r1, o = _take(buf, 0, n)
+    r2, o = _take(buf, o, me)
+    r3, o = _take(buf, o, mi)
+    s_hat, o = _take(buf, o, mi)
+    p_x, o = _take(buf, o, n)
+    res = (r1, r2, r3, s_hat, p_x)
+    dx, o = _take(buf, o, n)
+    dlam, o = _take(buf, o, me)
+    dmu, o = _take(buf, o, mi)
+    g_dx, o = _take(buf, o, mi)
+    step = (dx, dlam, dmu, g_dx)
+    dr1, o = _take(buf, o, n)
+    dr2, o = _take(buf, o, me)
+    dr = (dr1, dr2)
+    s_tr, o = _take(buf, o, mi)
+    mu_tr, o = _take(buf, o, mi)
+    r3_tr, o = _take(buf, o, mi)
+    trial = (s_tr, mu_tr, r3_tr)
+    ds, o = _take(buf, o, mi)
+    dm, o = _take(buf, o, mi)
+    hist, o = _take(buf, o, _NONMONOTONE)
     hist[:] = -math.inf
-    o17 = o16 + n
-    o18 = o17 + n
-    o19 = o18 + n
-    o20 = o19 + m
     # the Newton direction's scratch (see _newton_direction)
-    nd = (
-        borrowed(iscratch), buf[o16:o17], buf[o17:o18], buf[o18:o19], buf[o19:o20],
-        buf[o20 : o20 + m],
-    )  # fmt: skip
-    dx, dlam, dmu, _ = step
+    f1, o = _take(buf, o, n)
+    u1, o = _take(buf, o, n)
+    tmp, o = _take(buf, o, n)
+    rhs, o = _take(buf, o, m)
+    nu, o = _take(buf, o, m)
+    nd = (borrowed(iscratch), f1, u1, tmp, rhs, nu)
     # a proximal subproblem may span several calls (resumed solves)
     start = info[INFO_SUB_START]
     prev_ei = math.inf
@@ -1563,8 +1564,6 @@ def _newton_loop(
             dir_out[n + me + i] = dmu[i]
         s_known = sigma == 0.0 and s_updates < _SLACK_UPDATES
         if s_known:
-            s_hat = res[3]
-            g_dx = step[3]
             for i in range(mi):
                 s_hat[i] -= alpha * g_dx[i]
             s_updates += 1
