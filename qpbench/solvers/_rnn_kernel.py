@@ -1342,8 +1342,8 @@ def _take(buf: np.ndarray, start: int, size: int) -> tuple[np.ndarray, int]:
 
 
 @njit(cache=True)
-def _keep_alive(owner: np.ndarray) -> None:
-    """Nothing: a use of ``owner`` that keeps it alive up to this call."""
+def _keep_alive(owners: tuple) -> None:
+    """Nothing: a use of the ``owners`` of borrowed views that keeps them alive up to here."""
 
 
 @njit(cache=True)
@@ -1571,8 +1571,7 @@ def _newton_loop(
             s_updates = 0
     _finish(qp, y, res[4], info, status, (e_inf, prim, dual, gap))
     info[INFO_OUTER] = outer
-    _keep_alive(scratch)  # the owners of the borrowed views, released after this
-    _keep_alive(iscratch)
+    _keep_alive((scratch, iscratch))  # the owners of the borrowed views, released after this
     return status
 
 
@@ -1596,12 +1595,7 @@ def rnn_newton(
     ``cache`` (see :func:`new_cache`) as for :func:`rnn_prox`.
     """
     # views without reference counts: the caller owns every array for the call
-    qp = borrowed(qp)
-    y = borrowed(y)
-    target = borrowed(target)
-    info = borrowed(info)
-    dir_out = borrowed(dir_out)
-    cache = borrowed(cache)
+    qp, y, target, info, dir_out, cache = borrowed((qp, y, target, info, dir_out, cache))
     P, _q, A, _b, G, h = qp
     live_owner = np.ones(h.shape[0], dtype=np.bool_)
     live = borrowed(live_owner)
@@ -1616,8 +1610,7 @@ def rnn_newton(
     _newton_loop(
         qp, y, y, 0.0, 0.0, target, live, eta, tols, max_iter, info, dir_out, cache, unscale
     )
-    _keep_alive(live_owner)
-    _keep_alive(ones_owner)
+    _keep_alive((live_owner, ones_owner))
 
 
 @njit(cache=True)
@@ -1717,8 +1710,7 @@ def rnn_prox(
             2 if resumed else 1,
         )  # fmt: skip
         if status == ST_CONVERGED or (status == ST_MAX_ITER and budget == max_iter):
-            _keep_alive(live_owner)
-            _keep_alive(zeros_owner)
+            _keep_alive((live_owner, zeros_owner))
             return
         info[INFO_PHASE] = 1.0
         info[INFO_RESUME] = 0.0  # phase 1's loop is not resumed by phase 2
@@ -1789,8 +1781,7 @@ def rnn_prox(
         info[INFO_SUB_GRAD0] = info[INFO_GRAD_STEPS]
         inner_tol = max(_INNER_TOL_MIN, min(inner_tol * _INNER_DECREASE, info[INFO_OUTER]))
     info[INFO_INNER_TOL] = inner_tol
-    _keep_alive(live_owner)
-    _keep_alive(zeros_owner)
+    _keep_alive((live_owner, zeros_owner))
 
 
 #: Layout of the ``work`` array of :func:`rnn_converged_call`: ``info``
@@ -1856,14 +1847,7 @@ def rnn_converged_call(
         As for :func:`rnn_prox`.
     """
     # views without reference counts: the caller owns every array for the call
-    qp = borrowed(qp)
-    x = borrowed(x)
-    lam = borrowed(lam)
-    mu = borrowed(mu)
-    z = borrowed(z)
-    work = borrowed(work)
-    cache = borrowed(cache)
-    unscale = borrowed(unscale)
+    qp, x, lam, mu, z, work, cache, unscale = borrowed((qp, x, lam, mu, z, work, cache, unscale))
     n = x.shape[0]
     me = lam.shape[0]
     mi = mu.shape[0]

@@ -420,8 +420,7 @@ def _run_converged(
     n, me = qp.q.shape[0], qp.b.shape[0]
     tol = st.eps_abs if st.eps_rel <= 0.0 else _tolerance(qp, st)
     if st.scaling > 0:
-        zero_nonfinite(x, lam, mu)  # before scaling, as the unscaled start
-        np.maximum(mu, 0.0, out=mu)
+        zero_nonfinite(x, lam, mu)  # before scaling, as the unscaled start (μ < 0: the kernel)
         data_qp, d, e_a, e_g, c = equilibrate(qp, st.scaling)
         x /= d
         lam *= c / e_a
