@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import qpsolvers
 
 from qpbench.solvers import rnn_solve_problem
@@ -10,6 +11,12 @@ from qpbench.solvers._rnn_kernel import C_CHORD, CH_ACTIVE, CH_LAMBDA
 from qpbench.solvers.rnn import RNNWorkspace, clear_cache
 
 from .solver_fixtures import random_qp
+
+
+@pytest.fixture(autouse=True)
+def _general_kernel(monkeypatch: pytest.MonkeyPatch) -> None:
+    """These QPs are small enough for the tiny path; the chord is the general kernel's."""
+    monkeypatch.setattr("qpbench.solvers.rnn.is_tiny", lambda n, m: False)
 
 
 def _chain(steps: int, drift: float, seed: int = 3) -> list[qpsolvers.Problem]:

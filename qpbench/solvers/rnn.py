@@ -145,6 +145,7 @@ from ._rnn_kernel import (
     work_size,
     zero_nonfinite,
 )
+from ._rnn_tiny import TINY_STEPS, is_tiny, rnn_tiny
 from .certificates import infeasibility_status
 
 logger = logging.getLogger(__name__)
@@ -172,6 +173,35 @@ def _factor_cache(qp: DenseQP) -> tuple[np.ndarray, ...]:
         if len(_CACHE) >= _CACHE_SIZE:
             del _CACHE[next(iter(_CACHE))]
     _CACHE[key] = cache
+    return cache
+
+
+def _solved_tiny(
+    qp: DenseQP,
+    x: np.ndarray,
+    lam: np.ndarray,
+    mu: np.ndarray,
+    z: np.ndarray,
+    work: np.ndarray,
+    st: RNNSettings,
+) -> bool:
+    """True if the tiny path (:mod:`._rnn_tiny`) solved the QP; the state is then its solution."""
+    n, m = qp.q.shape[0], qp.b.shape[0] + qp.h.shape[0]
+    if not is_tiny(n, m):
+        return False
+    tol = st.eps_abs if st.eps_rel <= 0.0 else _tolerance(qp, st)
+    data = (qp.P, qp.q, qp.A, qp.b, qp.G, qp.h)
+    return rnn_tiny(data, x, lam, mu, z, work, tol, st.eta, min(TINY_STEPS, st.max_iter))
+
+
+def _kernel_cache(
+    qp: DenseQP, cache: tuple[np.ndarray, ...] | None, st: RNNSettings
+) -> tuple[np.ndarray, ...]:
+    """The cache a kernel call uses: ``cache`` or the shared one, invalidated without reuse."""
+    if cache is None:
+        cache = _factor_cache(qp)
+    if not st.reuse_factors:
+        invalidate_cache(cache)
     return cache
 
 
@@ -637,8 +667,7 @@ def rnn_solve_problem(
     t_start = time.perf_counter()
     st, warm = check_settings(settings)
     qp = to_dense(problem)
-    cache = _factor_cache(qp)
-    return solve_dense(problem, qp, initvals, warm, st, cache, t_start, verbose)
+    return solve_dense(problem, qp, initvals, warm, st, None, t_start, verbose)
 
 
 def solve_dense(
@@ -647,7 +676,7 @@ def solve_dense(
     initvals: Any,
     warm: tuple[Any, Any, Any],
     st: RNNSettings,
-    cache: tuple[np.ndarray, ...],
+    cache: tuple[np.ndarray, ...] | None,
     t_start: float,
     verbose: bool = False,
     work: np.ndarray | None = None,
@@ -668,8 +697,10 @@ def solve_dense(
     st :
         Checked settings (their ``init_*`` fields are not read).
     cache :
-        A factor cache of the problem's sizes (:func:`._rnn_kernel.new_cache`);
-        with ``st.reuse_factors`` False it is invalidated first.
+        A factor cache of the problem's sizes (:func:`._rnn_kernel.new_cache`),
+        or None for the shared one of :func:`_factor_cache` (looked up only if
+        a kernel runs: not for a QP the tiny path solves); with
+        ``st.reuse_factors`` False it is invalidated before the kernel runs.
     t_start :
         ``time.perf_counter()`` at the start of the call [s] (for
         ``build_time``).
@@ -681,9 +712,8 @@ def solve_dense(
         of :func:`_unit_scale`, kept by the caller across calls (None: new
         ones / the shared ones).
     """
-    if not st.reuse_factors:
-        invalidate_cache(cache)
     if st.mode != "converged":
+        cache = _kernel_cache(qp, cache, st)
         return _solve_realtime(problem, qp, initvals, warm, st, cache, t_start, verbose)
     n, me, mi = qp.q.shape[0], qp.b.shape[0], qp.h.shape[0]
     x, lam, mu = _start_arrays(qp, initvals, warm, clip=False)  # the kernel clips μ
@@ -692,8 +722,10 @@ def solve_dense(
     if work is None or work.shape[0] != size:
         work = np.empty(size)
     t_build = time.perf_counter()
-    with _blas_threads(n, me + mi):
-        _run_converged(qp, x, lam, mu, z, work, st, cache, unscale)
+    if not _solved_tiny(qp, x, lam, mu, z, work, st):
+        cache = _kernel_cache(qp, cache, st)
+        with _blas_threads(n, me + mi):
+            _run_converged(qp, x, lam, mu, z, work, st, cache, unscale)
     # one conversion of the info slots read here to Python floats (instead of
     # a float() of each numpy scalar)
     info = work[:_INFO_READ].tolist()
