@@ -113,12 +113,38 @@ def _no_rows(n: int) -> tuple[np.ndarray, np.ndarray]:
     return r
 
 
+_PLAIN_SIGNATURE = "b1(f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1])"
+
+
+@njit([_PLAIN_SIGNATURE], cache=True)
+def _plain_shapes(
+    P: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, A: np.ndarray, b: np.ndarray
+) -> bool:
+    """True if the shapes agree, ``G`` has rows and every ``h`` is ``< +inf`` (False on NaN).
+
+    Compiled for C-contiguous, writeable float64 arrays only: any other array
+    raises TypeError at the call (no compilation), which is the type check.
+    """
+    n = q.shape[0]
+    mi = h.shape[0]
+    if P.shape[0] != n or P.shape[1] != n or G.shape[0] != mi or G.shape[1] != n or mi == 0:
+        return False
+    if A.shape[0] != b.shape[0] or A.shape[1] != n:
+        return False
+    for i in range(mi):  # noqa: SIM110 (explicit loop for numba)
+        if not h[i] < np.inf:
+            return False
+    return True
+
+
 def _to_dense_plain(problem: qpsolvers.Problem) -> DenseQP | None:
     """Fast path of :func:`to_dense`: dense float64 arrays, ``G``, no box.
 
     Returns None when the problem is not of that form (the general path then
-    gives the same result). The checks of :func:`_plain` are written out:
-    this runs once per solve, where a function call per array shows.
+    gives the same result). Writeable C-contiguous arrays are checked by one
+    compiled call (:func:`_plain_shapes`), others (read-only ones, say) by
+    :func:`_to_dense_plain_python`: this runs once per solve, where each
+    attribute test shows.
     """
     P, q, G, h, A, b = problem.P, problem.q, problem.G, problem.h, problem.A, problem.b
     nd = np.ndarray
@@ -129,31 +155,36 @@ def _to_dense_plain(problem: qpsolvers.Problem) -> DenseQP | None:
         or type(q) is not nd
         or type(G) is not nd
         or type(h) is not nd
-        or P.dtype != _F64
-        or q.dtype != _F64
-        or G.dtype != _F64
-        or h.dtype != _F64
-        or q.ndim != 1
-        or h.ndim != 1
     ):
+        return None
+    if A is None and b is None:
+        A, b = _no_rows(q.shape[0]) if q.ndim == 1 else (None, None)
+    elif type(A) is not nd or type(b) is not nd:
+        return None
+    try:
+        plain = _plain_shapes(P, q, G, h, A, b)
+    except TypeError:  # not all writeable C-contiguous float64 arrays of the right ranks
+        return _to_dense_plain_python(problem)
+    if not plain:
+        return None  # (also NaN in h: the general path drops those rows)
+    mi = h.shape[0]
+    # positional: P, q, A, b, G, h, g_rows, lb_idx, ub_idx, has_box, n_g
+    return DenseQP(P, q, A, b, G, h, _arange(mi), _EMPTY_IDX, _EMPTY_IDX, False, mi)
+
+
+def _to_dense_plain_python(problem: qpsolvers.Problem) -> DenseQP | None:
+    """:func:`_to_dense_plain` for arrays the compiled check does not take (read-only ones)."""
+    P, q, G, h, A, b = problem.P, problem.q, problem.G, problem.h, problem.A, problem.b
+    if not (_plain(P, 2) and _plain(q, 1) and _plain(G, 2) and _plain(h, 1)):
         return None
     n = q.shape[0]
     mi = h.shape[0]
-    if P.shape != (n, n) or G.shape != (mi, n) or mi == 0:
+    if P.shape != (n, n) or G.shape != (mi, n) or mi == 0 or not _all_below_inf(h):
         return None
-    if not (
-        P.flags.c_contiguous
-        and q.flags.c_contiguous
-        and G.flags.c_contiguous
-        and h.flags.c_contiguous
-        and _all_below_inf(h)
-    ):
-        return None  # (also NaN in h: the general path drops those rows)
     if A is None or b is None:
         A, b = _no_rows(n)
     elif not (_plain(A, 2) and _plain(b, 1) and A.shape == (b.shape[0], n)):
         return None
-    # positional: P, q, A, b, G, h, g_rows, lb_idx, ub_idx, has_box, n_g
     return DenseQP(P, q, A, b, G, h, _arange(mi), _EMPTY_IDX, _EMPTY_IDX, False, mi)
 
 
