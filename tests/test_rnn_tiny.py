@@ -133,3 +133,27 @@ def test_declined_problems_keep_the_start(case: str) -> None:
         assert sol.extras["status"] == "primal_infeasible"
     else:
         assert sol.found
+
+
+def test_plain_form_check_and_its_fallbacks() -> None:
+    """to_dense's compiled check keeps the problem's arrays; other inputs still convert."""
+    problem = random_qp(5, 1, 4, box=False, seed=2)
+    qp = to_dense(problem)
+    assert qp.P is problem.P and qp.G is problem.G and qp.A is problem.A  # no copies
+    for name in ("P", "G", "h"):  # read-only: the Python checks, still no copy
+        ro = random_qp(5, 1, 4, box=False, seed=2)
+        getattr(ro, name).flags.writeable = False
+        assert getattr(to_dense(ro), name) is getattr(ro, name)
+    fortran = random_qp(5, 1, 4, box=False, seed=2)
+    fortran.G = np.asfortranarray(np.vstack([fortran.G, fortran.G]))[:4]  # not C-contiguous
+    assert to_dense(fortran).G.flags.c_contiguous
+    np.testing.assert_array_equal(to_dense(fortran).G, problem.G)
+    nan_h = random_qp(5, 1, 4, box=False, seed=2)
+    nan_h.h = nan_h.h.copy()
+    nan_h.h[1] = np.inf  # an absent row: dropped
+    assert to_dense(nan_h).h.shape == (3,)
+    f32 = random_qp(5, 1, 4, box=False, seed=2)
+    f32.q = f32.q.astype(np.float32)
+    assert to_dense(f32).q.dtype == np.float64
+    sol = rnn_solve_problem(f32, eps_abs=1e-9)
+    assert sol.found

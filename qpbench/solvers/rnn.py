@@ -63,6 +63,16 @@ Two modes (setting ``mode``):
     below the tolerance too unless its terms are so large that their
     round-off alone exceeds it.
 
+    Tiny QPs (at most ``TINY_N = 48`` variables and ``TINY_M = 160`` rows,
+    :mod:`._rnn_tiny`) first take up to 6 Newton steps on the same
+    equilibrium with the exact projection (``η = 0``): primal-dual
+    active-set steps, each the exact KKT solve of the rows it predicts
+    active, in plain loops. The first state that passes the test above is
+    the result (1-3 steps on most small MPC QPs, against 5-9 of phase 1).
+    A problem they do not finish (a singular ``P``, dependent active rows,
+    cycling, infeasibility) goes to the two phases above from the same start,
+    so its result is the one it would have had without them.
+
 ``"realtime"``
     The paper's use: the network evolves for a pseudo-time window ``window``
     (default 0.01 s) from its previous state, with γ = 100, κ = 3, η = 0.95.
