@@ -61,6 +61,11 @@ def _setters() -> list:
     return _SETTERS
 
 
+def blas_known_single() -> bool:
+    """True once every OpenBLAS was found at one thread (single_threaded_blas then does nothing)."""
+    return _SINGLE is True
+
+
 class single_threaded_blas:  # noqa: N801 (used like a function, as a context manager)
     """Context manager: one BLAS thread in the calling thread, restored on exit.
 

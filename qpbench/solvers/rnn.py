@@ -122,7 +122,7 @@ from typing import Any
 import numpy as np
 import qpsolvers
 
-from ._blas import single_threaded_blas
+from ._blas import blas_known_single, single_threaded_blas
 from ._dense import DenseQP, equilibrate, join_duals, residuals, split_duals, to_dense
 from ._rnn_kernel import (
     INFO_ALPHA_SUM,
@@ -195,10 +195,10 @@ def _solved_tiny(
     work: np.ndarray,
     st: RNNSettings,
 ) -> bool:
-    """True if the tiny path (:mod:`._rnn_tiny`) solved the QP; the state is then its solution."""
-    n, m = qp.q.shape[0], qp.b.shape[0] + qp.h.shape[0]
-    if not is_tiny(n, m):
-        return False
+    """True if the tiny path (:mod:`._rnn_tiny`) solved the QP (of :func:`is_tiny` size).
+
+    The state ``(x, λ, μ)``, ``z`` and ``work``'s info are then its solution.
+    """
     tol = st.eps_abs if st.eps_rel <= 0.0 else _tolerance(qp, st)
     data = (qp.P, qp.q, qp.A, qp.b, qp.G, qp.h)
     return rnn_tiny(data, x, lam, mu, z, work, tol, st.eta, min(TINY_STEPS, st.max_iter))
@@ -633,7 +633,7 @@ _NO_SWITCH = contextlib.nullcontext()
 
 def _blas_threads(n: int, m: int) -> contextlib.AbstractContextManager:
     """One BLAS thread for a problem of ``n`` variables and ``m`` rows, or no switch."""
-    if n >= _SINGLE_THREAD_N or n * m >= _SINGLE_THREAD_NM:
+    if (n >= _SINGLE_THREAD_N or n * m >= _SINGLE_THREAD_NM) and not blas_known_single():
         return single_threaded_blas()
     return _NO_SWITCH
 
@@ -732,7 +732,7 @@ def solve_dense(
     if work is None or work.shape[0] != size:
         work = np.empty(size)
     t_build = time.perf_counter()
-    if not _solved_tiny(qp, x, lam, mu, z, work, st):
+    if not (is_tiny(n, me + mi) and _solved_tiny(qp, x, lam, mu, z, work, st)):
         cache = _kernel_cache(qp, cache, st)
         with _blas_threads(n, me + mi):
             _run_converged(qp, x, lam, mu, z, work, st, cache, unscale)
