@@ -157,3 +157,35 @@ def test_plain_form_check_and_its_fallbacks() -> None:
     assert to_dense(f32).q.dtype == np.float64
     sol = rnn_solve_problem(f32, eps_abs=1e-9)
     assert sol.found
+
+
+def test_warm_up_compiles_what_a_dumped_step_needs() -> None:
+    """After warm_up, solving a stored RHC step compiles nothing more (a fresh process).
+
+    The warm-up QPs are tiny: without its QPs of many rows, the general kernel
+    was left for the first timed solve of every worker, which then timed out.
+    """
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    sample = Path(__file__).parents[1] / "problems" / "samples" / "fig1" / "step_00000.npz"
+    code = f"""
+import json, qpbench, qpsolvers
+from qpbench.solvers import register_solvers, warm_up
+from qpbench.solvers import _rnn_kernel, _rnn_tiny, dnn
+register_solvers()
+warm_up()
+kernels = (_rnn_kernel.rnn_converged_call, _rnn_kernel.rnn_newton, _rnn_tiny.rnn_tiny)
+before = [len(k.signatures) for k in kernels]
+problem = qpsolvers.Problem.load({str(sample)!r})
+for solver in ("rnn", "dnn"):
+    for settings in ({{}}, {{"time_limit": 1.0}}, {{"mode": "realtime"}}):
+        qpsolvers.solve_problem(problem, solver, **settings)
+print(json.dumps([before, [len(k.signatures) for k in kernels]]))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    before, after = json.loads(out.stdout.strip().splitlines()[-1])
+    assert min(before) >= 1  # every kernel compiled (or loaded) by the warm-up
+    assert after == before  # and nothing compiled by the solves

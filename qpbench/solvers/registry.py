@@ -115,10 +115,16 @@ def warm_up() -> float:
     # and without boxes or equalities: the dense solvers' fast input path, whose
     # kernels would otherwise load on the first such solve (a few ms)
     plain = qpsolvers.Problem(P=problem.P, q=problem.q, G=problem.G, h=problem.h)
+    # the same QPs with each row repeated: too many rows for the RNN's tiny
+    # path (which solves the two above), so they compile its general kernel
+    many = np.repeat(problem.G, 100, axis=0), np.repeat(problem.h, 100)
+    boxed_many = qpsolvers.Problem(problem.P, problem.q, *many, problem.A, problem.b,
+                                   problem.lb, problem.ub)  # fmt: skip
+    plain_many = qpsolvers.Problem(P=problem.P, q=problem.q, G=many[0], h=many[1])
     for func in (rnn_solve_problem, dnn_solve_problem):
         for settings in ({}, {"mode": "realtime"}, {"time_limit": 10.0}):
-            func(problem, **settings)
-            func(plain, **settings)
+            for qp in (problem, plain, boxed_many, plain_many):
+                func(qp, **settings)
     seconds = time.perf_counter() - start
     logger.debug("rnn/dnn warm-up took %.1f s", seconds)
     return seconds
