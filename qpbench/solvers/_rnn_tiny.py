@@ -269,14 +269,32 @@ def rnn_tiny(
         Active-set steps at most.
     """
     qp, x, lam, mu, z, info = borrowed((qp, x, lam, mu, z, info))
+    if lam.shape[0] > x.shape[0]:
+        return False
+    # the scratch is an argument of the steps' function, so it lives through them
+    scratch = np.empty(tiny_scratch_size(x.shape[0], lam.shape[0], mu.shape[0]))
+    return _tiny_steps(qp, x, lam, mu, z, info, tol, eta, max_steps, scratch)
+
+
+@njit(cache=True)
+def _tiny_steps(
+    qp: tuple,
+    x: np.ndarray,
+    lam: np.ndarray,
+    mu: np.ndarray,
+    z: np.ndarray,
+    info: np.ndarray,
+    tol: float,
+    eta: float,
+    max_steps: int,
+    owner: np.ndarray,
+) -> bool:
+    """:func:`rnn_tiny` in the scratch buffer ``owner`` (borrowed views of it)."""
     P, q = qp[0], qp[1]
     n = x.shape[0]
     me = lam.shape[0]
     mi = mu.shape[0]
     kmax = me + min(mi, n)
-    if me > n:
-        return False
-    owner = np.empty(tiny_scratch_size(n, me, mi))
     buf = borrowed(owner)
     L = buf[: n * n].reshape((n, n))
     o = n * n
