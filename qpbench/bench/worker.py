@@ -55,8 +55,11 @@ logger = logging.getLogger(__name__)
 
 #: Seconds the parent waits past the time limit before killing the child.
 GRACE = 0.5
-#: Seconds allowed for the child to start (imports) and to load an instance.
-STARTUP_TIMEOUT = 120.0
+#: Seconds allowed for the child to start and to load an instance. A start
+#: includes the neural kernels' warm-up, which from an empty numba cache (a
+#: fresh clone's first run) compiles them: about 100 s on this 2-core host when
+#: it is loaded, so 120 s was too close.
+STARTUP_TIMEOUT = 300.0
 
 
 @dataclass

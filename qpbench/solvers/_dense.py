@@ -116,15 +116,10 @@ def _no_rows(n: int) -> tuple[np.ndarray, np.ndarray]:
 _PLAIN_SIGNATURE = "b1(f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1])"
 
 
-@njit([_PLAIN_SIGNATURE], cache=True)
-def _plain_shapes(
+def _plain_shapes_py(
     P: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, A: np.ndarray, b: np.ndarray
 ) -> bool:
-    """True if the shapes agree, ``G`` has rows and every ``h`` is ``< +inf`` (False on NaN).
-
-    Compiled for C-contiguous, writeable float64 arrays only: any other array
-    raises TypeError at the call (no compilation), which is the type check.
-    """
+    """True if the shapes agree, ``G`` has rows and every ``h`` is ``< +inf`` (False on NaN)."""
     n = q.shape[0]
     mi = h.shape[0]
     if P.shape[0] != n or P.shape[1] != n or G.shape[0] != mi or G.shape[1] != n or mi == 0:
@@ -137,12 +132,26 @@ def _plain_shapes(
     return True
 
 
+def _build_plain_shapes(*arrays: np.ndarray) -> bool:
+    """First call of :func:`_plain_shapes`: compile (or load) it, then call it."""
+    global _plain_shapes
+    _plain_shapes = njit([_PLAIN_SIGNATURE], cache=True)(_plain_shapes_py)
+    return _plain_shapes(*arrays)
+
+
+#: :func:`_plain_shapes_py` compiled for C-contiguous, writeable float64 arrays
+#: only: any other array raises TypeError at the call (no compilation), which
+#: is the type check. Built on the first call: a dispatcher with an explicit
+#: signature compiles when it is made, and importing qpbench should not.
+_plain_shapes = _build_plain_shapes
+
+
 def _to_dense_plain(problem: qpsolvers.Problem) -> DenseQP | None:
     """Fast path of :func:`to_dense`: dense float64 arrays, ``G``, no box.
 
     Returns None when the problem is not of that form (the general path then
     gives the same result). Writeable C-contiguous arrays are checked by one
-    compiled call (:func:`_plain_shapes`), others (read-only ones, say) by
+    compiled call (``_plain_shapes``), others (read-only ones, say) by
     :func:`_to_dense_plain_python`: this runs once per solve, where each
     attribute test shows.
     """
