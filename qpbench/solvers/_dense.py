@@ -94,7 +94,6 @@ def _arange(k: int) -> np.ndarray:
     return r
 
 
-_F64 = np.dtype(np.float64)
 _NO_ROWS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 

@@ -16,7 +16,8 @@ a primal-dual active-set step (Hintermüller, Ito & Kunisch, SIAM J. Optim.
 steps. :func:`rnn_tiny` takes at most ``max_steps`` of them, with plain
 loops in one scratch buffer, and accepts a state only when it passes the
 converged mode's own test (primal and dual residuals and duality gap with
-``μ₊`` ≤ ``tol``, the gap with the same round-off margin). Otherwise it
+``μ₊`` ≤ ``tol``, the gap with the same round-off margin: the kernel's
+:func:`._rnn_kernel._residuals` evaluates them). Otherwise it
 leaves the caller's state as it was and returns False, and the caller runs
 the general kernel from the same start: a ``P`` that is not positive
 definite, dependent active rows, cycling or an infeasible problem all go
@@ -32,18 +33,12 @@ from numba import njit
 
 from ._borrow import borrowed
 from ._rnn_kernel import (
-    _GAP_ROUNDOFF,
     INFO_ALPHA_SUM,
-    INFO_DUAL,
-    INFO_E_INF,
-    INFO_FINITE,
-    INFO_GAP,
     INFO_ITERS,
-    INFO_OBJ,
-    INFO_PRIM,
     INFO_SIZE,
-    INFO_STATUS,
     ST_CONVERGED,
+    _finish,
+    _residuals,
 )
 
 #: Largest problem of the tiny path: variables, and rows (equality + inequality).
@@ -108,7 +103,7 @@ def _backward(L: np.ndarray, k: int, r: np.ndarray, out: np.ndarray) -> None:
 def tiny_scratch_size(n: int, me: int, mi: int) -> int:
     """Float64 entries of :func:`rnn_tiny`'s scratch buffer."""
     k = me + min(mi, n)
-    return n * n + k * n + 2 * k * k + 6 * n + 3 * k + 2 * me + 5 * mi
+    return n * n + k * n + 2 * k * k + 8 * n + 3 * k + 4 * me + 8 * mi
 
 
 @njit(cache=True)
@@ -174,60 +169,6 @@ def _kkt_step(
     for r in range(nw):
         mu[int(rows[r])] = nu[me + r]
     return True
-
-
-@njit(cache=True)
-def _test(qp: tuple, y: tuple, res: tuple, tol: float) -> tuple[bool, float, float, float]:
-    """The converged mode's test of ``y = (x, λ, μ)`` with ``μ₊`` (as ``_rnn_kernel._residuals``).
-
-    ``res = (s, r_d, Px, r_a)`` receive ``h - Gx``, the dual residual with
-    ``μ₊``, ``Px`` and ``Ax - b``. Returns ``(passed, prim, dual, gap)``.
-    """
-    P, q, A, b, G, h = qp
-    x, lam, mu = y
-    s, rd, Px, ra = res
-    n = x.shape[0]
-    me = lam.shape[0]
-    mi = mu.shape[0]
-    prim = 0.0
-    gap = 0.0
-    size = 0.0
-    for j in range(n):
-        v = 0.0
-        for p in range(n):
-            v += P[j, p] * x[p]
-        Px[j] = v
-        rd[j] = v + q[j]
-        size += abs(x[j] * v) + abs(x[j] * q[j])
-    for i in range(me):
-        v = -b[i]
-        for j in range(n):
-            v += A[i, j] * x[j]
-            rd[j] += A[i, j] * lam[i]
-        ra[i] = v
-        prim = max(prim, abs(v))
-        gap -= lam[i] * v
-        size += abs(b[i] * lam[i])
-    for i in range(mi):
-        v = h[i]
-        for j in range(n):
-            v -= G[i, j] * x[j]
-        s[i] = v
-        prim = max(prim, -v)
-        if mu[i] > 0.0:
-            gap += mu[i] * v
-            size += abs(h[i] * mu[i])
-            for j in range(n):
-                rd[j] += G[i, j] * mu[i]
-    dual = 0.0
-    for j in range(n):
-        dual = max(dual, abs(rd[j]))
-        gap += x[j] * rd[j]
-    gap = abs(gap)
-    gap_tol = max(0.5 * tol, tol - _GAP_ROUNDOFF * size)
-    # written as a negation: False on NaN
-    passed = not (prim > tol or dual > tol or gap > gap_tol or prim != prim or dual != dual)
-    return passed and gap == gap, prim, dual, gap
 
 
 @njit(cache=True)
@@ -307,19 +248,28 @@ def _tiny_steps(
     w, o = buf[o : o + n], o + n  # L⁻¹q
     xs, o = buf[o : o + n], o + n
     t, o = buf[o : o + n], o + n
-    rd, o = buf[o : o + n], o + n
+    r1, o = buf[o : o + n], o + n
     Px, o = buf[o : o + n], o + n
     cr, o = buf[o : o + n], o + n
     rhs, o = buf[o : o + kmax], o + kmax
     nu, o = buf[o : o + kmax], o + kmax
     tmp, o = buf[o : o + kmax], o + kmax
     ls, o = buf[o : o + me], o + me
-    ra, o = buf[o : o + me], o + me
+    r2, o = buf[o : o + me], o + me
     ms, o = buf[o : o + mi], o + mi
     s, o = buf[o : o + mi], o + mi
+    r3, o = buf[o : o + mi], o + mi
     act, o = buf[o : o + mi], o + mi  # 1.0 on the rows predicted active
     nxt, o = buf[o : o + mi], o + mi
-    rows = buf[o : o + mi]  # indices of the active rows, as floats
+    rows, o = buf[o : o + mi], o + mi  # indices of the active rows, as floats
+    # the general kernel's residuals, without target, proximal term or scaling
+    zeros, o = buf[o : o + n + me + mi], o + n + me + mi
+    ones = buf[o : o + n + me + mi]
+    zeros[:] = 0.0
+    ones[:] = 1.0
+    target = (zeros[:n], zeros[n : n + me], zeros[n + me :])
+    unscale = (ones[:n], ones[n : n + me], ones[n + me :], 1.0)
+    live = np.ones(mi, dtype=np.bool_)
     # the start, cleaned as the general kernel cleans it
     for j in range(n):
         v = x[j]
@@ -331,7 +281,7 @@ def _tiny_steps(
         v = mu[i]
         ms[i] = v if (math.isfinite(v) and v > 0.0) else 0.0
     y = (xs, ls, ms)
-    res = (s, rd, Px, ra)
+    res = (r1, r2, r3, s, Px)
     scratch = (V, S, Ls, t, cr, rhs, nu, tmp, rows)
     for step in range(max_steps + 1):
         if step == 1:
@@ -340,31 +290,15 @@ def _tiny_steps(
             _forward(L, n, q, w)
         if step > 0 and not _kkt_step(qp, L, w, act, scratch, y):
             return False
-        passed, prim, dual, gap = _test(qp, y, res, tol)
-        if passed:
-            # the returned state is (x, λ, μ₊): e's dual part is the dual residual
-            e_inf = dual
-            for i in range(me):
-                e_inf = max(e_inf, abs(ra[i]))
-            for i in range(mi):
-                a = s[i]
-                c = max(ms[i], 0.0)
-                wv = math.sqrt(a * a + c * c)
-                fb = 2.0 * a * c / (a + c + wv) if a + c > 0.0 else a + c - wv
-                e_inf = max(e_inf, abs(eta * fb + (1.0 - eta) * max(a, 0.0) * c))
-            obj = 0.0
-            for j in range(n):
-                obj += 0.5 * xs[j] * Px[j] + q[j] * xs[j]
+        # the converged mode's test (primal, dual and gap with μ₊, the gap's margin)
+        _, e_inf, prim, dual, gap, _, margin = _residuals(
+            qp, y, y, 0.0, 0.0, target, live, eta, res, unscale
+        )
+        if prim <= tol and dual <= tol and gap <= max(0.5 * tol, tol - margin):
             info[:INFO_SIZE] = 0.0
-            info[INFO_STATUS] = ST_CONVERGED
             info[INFO_ITERS] = step
             info[INFO_ALPHA_SUM] = step
-            info[INFO_E_INF] = e_inf
-            info[INFO_PRIM] = prim
-            info[INFO_DUAL] = dual
-            info[INFO_GAP] = gap
-            info[INFO_OBJ] = obj
-            info[INFO_FINITE] = 1.0
+            _finish(qp, y, Px, info, ST_CONVERGED, (e_inf, prim, dual, gap))
             x[:] = xs
             lam[:] = ls
             for i in range(mi):

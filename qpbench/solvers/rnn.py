@@ -199,9 +199,8 @@ def _solved_tiny(
 
     The state ``(x, λ, μ)``, ``z`` and ``work``'s info are then its solution.
     """
-    tol = st.eps_abs if st.eps_rel <= 0.0 else _tolerance(qp, st)
-    data = (qp.P, qp.q, qp.A, qp.b, qp.G, qp.h)
-    return rnn_tiny(data, x, lam, mu, z, work, tol, st.eta, min(TINY_STEPS, st.max_iter))
+    steps = min(TINY_STEPS, st.max_iter)
+    return rnn_tiny(_qp_tuple(qp), x, lam, mu, z, work, _tolerance(qp, st), st.eta, steps)
 
 
 def _kernel_cache(
