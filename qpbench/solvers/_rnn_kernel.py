@@ -163,9 +163,6 @@ _INV_SQRT2 = 1.0 / math.sqrt(2.0)
 _DROP = 1e-10  # rows with D_s ≤ _DROP·D̃_μ are eliminated (an inexact step)
 _ARMIJO = 1e-4
 _NONMONOTONE = 10  # merits of the last steps the line search compares against
-# rows of a triangular solve at least this long use BLAS' dot product (faster
-# for long rows, slower than a plain loop for short ones)
-_DOT_MIN = 128
 # matrices of at most this many entries are multiplied by plain loops (a BLAS
 # call through numba costs ~0.1 µs, an allocated result as much again)
 _SMALL_MV = 128
@@ -178,6 +175,10 @@ _SLACK_UPDATES = 4
 # times faster than one row at a time, whose inner products run serially), from
 # _BLOCK_N on by a blocked one (blocks of 48 rows, matrix products between them)
 _BLOCK_N = 128
+# with the explicit inverse at hand, the L⁻¹ row of a row with at most
+# n/_SPARSE_ROW nonzeros is made from the inverse's rows at those nonzeros,
+# the others by a matrix-vector product
+_SPARSE_ROW = 8
 # chord reuse of the factors of an earlier P across calls (see the module docstring)
 _CHORD_ADMIT = 0.1  # admitted when ‖P - P_ref‖_F ≤ _CHORD_ADMIT·λ_min(P_ref + σI) (estimate)
 _CHORD_TOL = 1e-10  # refinement ends when the estimated error of dx is below this, relative
@@ -465,8 +466,8 @@ CH_ACTIVE = 0  # 1.0 while L is the factor of an earlier P (P_ref, the copy C_P)
 CH_LAMBDA = 1  # estimate of λ_min(P_ref + σI) (-1 until estimated)
 CH_STALE = 2  # 1.0: the last refinement contracted slowly, refactor at the next call
 CH_RATIO = 3  # contraction factor of the last refinement
-CH_LINV = 4  # 1.0 if the chord's L⁻¹ (see _chord_parts) is that of the current L
-_CH_HEAD = 8  # slots before ΔP and L⁻¹ in cache[C_CHORD]
+CH_LINV = 4  # 1.0 if the chord's L⁻ᵀ (see _chord_parts) is that of the current L
+_CH_HEAD = 8  # slots before ΔP and L⁻ᵀ in cache[C_CHORD]
 
 
 def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
@@ -488,8 +489,8 @@ def new_cache(n: int, me: int, mi: int) -> tuple[np.ndarray, ...]:
     Then (``C_CHORD``, one flat array: every array of the cache costs the
     call's dispatch about a microsecond) the state of the chord reuse of an
     earlier factor across calls (slots ``CH_*``), then ``ΔP = P - P_ref``
-    of the current call and the explicit inverse ``L⁻¹`` (a chord's
-    triangular solves are matrix-vector products with it), see
+    of the current call and the explicit inverse, transposed, ``L⁻ᵀ`` (a
+    chord's triangular solves are matrix-vector products with it), see
     :func:`_chord_parts`.
     """
     m = me + mi
@@ -521,18 +522,26 @@ def invalidate_cache(cache: tuple[np.ndarray, ...]) -> None:
     cache[C_CHORD][CH_ACTIVE] = 0.0
 
 
+@njit(cache=True, fastmath={"reassoc", "contract"})
+def _dot_range(a: np.ndarray, b: np.ndarray, lo: int, hi: int) -> float:
+    """``Σ_{lo ≤ j < hi} a_j b_j``, its sum reassociated (a vectorized loop).
+
+    A plain loop's sum is serial (one term every ~4 cycles, the latency of an
+    addition); BLAS' dot costs a call. The order of the terms depends only on
+    ``lo`` and ``hi``, so equal inputs give bitwise equal sums.
+    """
+    t = 0.0
+    for j in range(lo, hi):
+        t += a[j] * b[j]
+    return t
+
+
 @njit(cache=True)
 def _fwd(L: np.ndarray, r: np.ndarray, out: np.ndarray) -> None:
-    """Solve ``L out = r`` (L lower triangular)."""
+    """Solve ``L out = r`` (L lower triangular; ``out`` may be ``r``)."""
     k = L.shape[0]
     for i in range(k):
-        t = r[i]
-        if i >= _DOT_MIN:
-            t -= np.dot(L[i, :i], out[:i])
-        else:
-            for j in range(i):
-                t -= L[i, j] * out[j]
-        out[i] = t / L[i, i]
+        out[i] = (r[i] - _dot_range(L[i], out, 0, i)) / L[i, i]
 
 
 @njit(cache=True)
@@ -540,13 +549,7 @@ def _bwd(LT: np.ndarray, r: np.ndarray, out: np.ndarray) -> None:
     """Solve ``LT out = r`` (LT upper triangular, LT = Lᵀ)."""
     k = LT.shape[0]
     for i in range(k - 1, -1, -1):
-        t = r[i]
-        if k - i > _DOT_MIN:
-            t -= np.dot(LT[i, i + 1 :], out[i + 1 :])
-        else:
-            for j in range(i + 1, k):
-                t -= LT[i, j] * out[j]
-        out[i] = t / LT[i, i]
+        out[i] = (r[i] - _dot_range(LT[i], out, i + 1, k)) / LT[i, i]
 
 
 @njit(cache=True)
@@ -569,10 +572,9 @@ def _bwd_lower(L: np.ndarray, r: np.ndarray) -> None:
 def _fwd_columns(L: np.ndarray, R: np.ndarray) -> None:
     """Solve ``L Y = R`` in place (``R`` becomes ``Y``), column by column.
 
-    Each column gets the operations of :func:`_fwd` (for rows shorter than
-    ``_DOT_MIN``) in the same order, so its result is bitwise that of
-    :func:`_fwd` on it alone; the loop over the columns is the inner one
-    (contiguous, vectorized).
+    Each column gets the same operations in the same order, so its result
+    does not depend on how many columns are solved together; the loop over
+    the columns is the inner one (contiguous, vectorized).
     """
     n = L.shape[0]
     k = R.shape[1]
@@ -616,6 +618,24 @@ def _fwd_many(L: np.ndarray, R: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def _lower_times_row(LiT: np.ndarray, g: np.ndarray, out: np.ndarray) -> None:
+    """``out = LiTᵀ g`` for an upper triangular ``LiT``, from ``g``'s nonzeros only.
+
+    ``out = Σ_{g_j ≠ 0} g_j LiT[j, j:]``: a row with a few nonzeros (the rows
+    of an RHC QP's G have 1-12) costs a few contiguous updates instead of
+    ``n²/2`` terms.
+    """
+    n = g.shape[0]
+    for k in range(n):
+        out[k] = 0.0
+    for j in range(n):
+        c = g[j]
+        if c != 0.0:
+            for k in range(j, n):
+                out[k] += c * LiT[j, k]
+
+
+@njit(cache=True)
 def _row(A: np.ndarray, G: np.ndarray, i: int) -> np.ndarray:
     """Row ``i`` of the stacked matrix ``[A; G]``."""
     me = A.shape[0]
@@ -653,12 +673,17 @@ def _factor_exact(P: np.ndarray, sigma: float, cache: tuple) -> float:
 
 @njit(cache=True)
 def _chord_parts(cache: tuple) -> tuple[np.ndarray, np.ndarray]:
-    """Views ``(ΔP, L⁻¹)`` (``n×n`` each) into the flat array ``cache[C_CHORD]``."""
+    """Views ``(ΔP, L⁻ᵀ)`` (``n×n`` each) into the flat array ``cache[C_CHORD]``.
+
+    The inverse is kept transposed (upper triangular, row-major): ``L⁻¹ r``
+    for a row ``r`` with a few nonzeros is then a few contiguous row updates
+    (:func:`_lower_times_row`).
+    """
     n = cache[C_P].shape[0]
     flat = cache[C_CHORD]
     dP = flat[_CH_HEAD : _CH_HEAD + n * n].reshape((n, n))
-    Li = flat[_CH_HEAD + n * n : _CH_HEAD + 2 * n * n].reshape((n, n))
-    return dP, Li
+    LiT = flat[_CH_HEAD + n * n : _CH_HEAD + 2 * n * n].reshape((n, n))
+    return dP, LiT
 
 
 @njit(cache=True)
@@ -713,7 +738,7 @@ def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
             chord[CH_ACTIVE] = 0.0
             return state[1]
         if state[1] == 0.0 and chord[CH_STALE] == 0.0:
-            dP, Li = _chord_parts(cache)
+            dP, LiT = _chord_parts(cache)
             n = P.shape[0]
             np.subtract(P, cache[C_P], dP)
             flat = cache[C_CHORD][_CH_HEAD : _CH_HEAD + n * n]
@@ -722,10 +747,9 @@ def _factor_p(P: np.ndarray, sigma: float, cache: tuple) -> float:
                 chord[CH_LAMBDA] = _lambda_min(cache[C_L])
             if d2 > 0.0 and math.sqrt(d2) <= _CHORD_ADMIT * chord[CH_LAMBDA]:
                 if chord[CH_LINV] != 1.0:
-                    Li[:, :] = 0.0
-                    for j in range(n):
-                        Li[j, j] = 1.0
+                    Li = np.eye(n)
                     _fwd_columns(cache[C_L], Li)
+                    LiT[:, :] = Li.T
                     chord[CH_LINV] = 1.0
                 chord[CH_ACTIVE] = 1.0
                 return 0.0
@@ -801,14 +825,26 @@ def _add_rows(A: np.ndarray, G: np.ndarray, rows: np.ndarray, k: int, cache: tup
             need[nv] = i
             nv += 1
     if nv > 0:
-        if cache[C_CHORD][CH_ACTIVE] == 1.0:
-            # a chord: rows of L⁻¹ by one matrix product with the kept inverse
-            R = np.empty((nv, n))
+        if cache[C_CHORD][CH_LINV] == 1.0:
+            # the explicit inverse of L is at hand (made for a chord on this
+            # L, whether or not this call's P is a chord): L⁻¹ r from the
+            # rows of L⁻ᵀ at r's nonzeros (rows of an RHC QP's G have a few);
+            # never in a call without a kept cache, which factors afresh
+            # (rows with many nonzeros, such as an RHC QP's equality rows, by
+            # a matrix-vector product each: a matrix product of a few rows
+            # costs BLAS a packed copy of L⁻ᵀ, several times the product)
+            LiT = _chord_parts(cache)[1]
             for t in range(nv):
-                R[t] = _row(A, G, need[t])
-            Y = R @ _chord_parts(cache)[1].T
-            for t in range(nv):
-                V[need[t]] = Y[t]
+                i = need[t]
+                g = _row(A, G, i)
+                nz = 0
+                for j in range(n):
+                    if g[j] != 0.0:
+                        nz += 1
+                if nz * _SPARSE_ROW <= n:
+                    _lower_times_row(LiT, g, V[i])
+                else:
+                    _mtv(LiT, g, V[i])
         elif n < _BLOCK_N:
             R = np.empty((n, nv))
             for t in range(nv):
@@ -832,24 +868,18 @@ def _add_rows(A: np.ndarray, G: np.ndarray, rows: np.ndarray, k: int, cache: tup
             saved[i] = _row(A, G, i)
             have[i] = True
     nm = int(cache[C_STATE][3])
-    Vn = np.empty((nn, n))
-    for t in range(nn):
-        Vn[t] = V[new[t]]
-    Gnn = Vn @ Vn.T
-    for a in range(nn):
-        for c in range(nn):
-            gram[new[a], new[c]] = Gnn[a, c]
-    if nm > 0:
-        Vm = np.empty((nm, n))
-        for t in range(nm):
-            Vm[t] = V[members[t]]
-        Gnm = Vn @ Vm.T
+    # the Gram entries of each new row with the members and the new rows
+    # before it (and itself): one pass over each row of V for all new rows
+    for c in range(nm + nn):
+        ic = members[c] if c < nm else new[c - nm]
+        vc = V[ic]
         for a in range(nn):
+            if c >= nm and c - nm > a:
+                continue
             ia = new[a]
-            for c in range(nm):
-                ic = members[c]
-                gram[ia, ic] = Gnm[a, c]
-                gram[ic, ia] = Gnm[a, c]
+            g = _dot_range(V[ia], vc, 0, n)
+            gram[ia, ic] = g
+            gram[ic, ia] = g
     for t in range(nn):
         in_gram[new[t]] = True
         members[nm + t] = new[t]
@@ -991,7 +1021,7 @@ def _residuals(
 @njit(cache=True)
 def _chord_refine(
     dP: np.ndarray,
-    Li: np.ndarray,
+    LiT: np.ndarray,
     v_s: np.ndarray,
     Ls: np.ndarray,
     dx: np.ndarray,
@@ -1000,8 +1030,8 @@ def _chord_refine(
     """Refine ``(dx, ν)`` from the chord system's solution to the one with ``P_ref + ΔP``.
 
     ``(dx, ν)`` solves ``M [dx; ν] = [f1; -g]`` with ``M`` the reduced system
-    of :func:`_newton_direction` built on ``L`` (``LLᵀ = P_ref + σI``, ``Li
-    = L⁻¹``), the rows ``v_s`` and the Schur factor ``Ls`` of this step; the system of the
+    of :func:`_newton_direction` built on ``L`` (``LLᵀ = P_ref + σI``, ``LiT
+    = L⁻ᵀ``), the rows ``v_s`` and the Schur factor ``Ls`` of this step; the system of the
     current ``P`` differs by ``ΔP`` in the leading block only, so its
     residual is ``[-ΔP dx; 0]``, and iterative refinement with ``M`` (Newton's
     chord) updates ``d ← d + M⁻¹[-ΔP δx; 0]`` with the last correction ``δx``
@@ -1029,7 +1059,7 @@ def _chord_refine(
         _mv(dP, delta, r)
         for j in range(n):
             r[j] = -r[j]
-        _mv(Li, r, u1)
+        _mtv(LiT, r, u1)
         if nb > 0:
             _mv(v_s, u1, rhs)
             _fwd(Ls, rhs, rhs)
@@ -1037,7 +1067,7 @@ def _chord_refine(
             _mtv_sub(v_s, rhs, u1, delta)  # (delta as scratch: rewritten below)
             for i in range(nb):
                 nu[i] += rhs[i]
-        _mtv(Li, u1, delta)
+        _mv(LiT, u1, delta)
         size = 0.0
         dxn = 0.0
         for j in range(n):
@@ -1137,9 +1167,9 @@ def _newton_direction(
             state[0] = nb
             state[1] = 1
         is_chord = chord[CH_ACTIVE] == 1.0
-        dP, Li = _chord_parts(cache)
+        dP, LiT = _chord_parts(cache)
         if is_chord:
-            _mv(Li, f1, u1)
+            _mtv(LiT, f1, u1)
         else:
             _fwd(L, f1, u1)
         rhs = rhs_buf[:nb]
@@ -1162,8 +1192,8 @@ def _newton_direction(
         if not is_chord:
             _bwd(LT, u1, dx)
             break
-        _mtv(Li, u1, dx)
-        ratio = _chord_refine(dP, Li, v_s, Ls, dx, nu)
+        _mv(LiT, u1, dx)
+        ratio = _chord_refine(dP, LiT, v_s, Ls, dx, nu)
         chord[CH_RATIO] = ratio
         if ratio <= _CHORD_MAX_RATIO:
             if ratio > _CHORD_REFRESH:
