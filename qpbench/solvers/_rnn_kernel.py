@@ -181,7 +181,13 @@ _BLOCK_N = 128
 _SPARSE_ROW = 8
 # chord reuse of the factors of an earlier P across calls (see the module docstring)
 _CHORD_ADMIT = 0.1  # admitted when ‖P - P_ref‖_F ≤ _CHORD_ADMIT·λ_min(P_ref + σI) (estimate)
-_CHORD_TOL = 1e-10  # refinement ends when the estimated error of dx is below this, relative
+# refinement ends when the estimated error of dx is below _CHORD_TOL, relative:
+# the forcing term of an inexact Newton step, whose iterates converge
+# linearly at that rate (the convergence test uses the exact residuals, so it
+# sets the accuracy); on the RHC experiment's hot chain (contraction factors
+# 5e-6 to 3e-4) one refinement step instead of two, the same Newton steps and
+# the same worst x error (9.7e-10 at `high`) as with 1e-10
+_CHORD_TOL = 1e-7
 _CHORD_MAX_RATIO = 0.1  # a contraction worse than this: refactor P now, exactly
 _CHORD_REFRESH = 1e-3  # a contraction worse than this: refactor P at the next call
 _CHORD_ITERS = 8  # refinement steps at most (then: refactor P now)
