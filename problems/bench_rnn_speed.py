@@ -6,7 +6,10 @@ Usage::
     python problems/bench_rnn_speed.py /tmp/exp/experiment [--no-mm] [--passes 5]
 
 Prints, all timed in this one process (ratios are the result; the machine is
-shared):
+shared). Every ratio to the floor pairs each measurement with a floor timed
+right next to it (in rounds, or before each pass of a chain) and is the
+median of those pairs, so that a change of the host's load between two
+parts of the run does not move it:
 
 - the *floor*: a numpy Cholesky of the experiment's 84×84 ``P`` plus
   ``G @ x`` (588×84) and ``P @ x``, the arithmetic of one Newton step;
@@ -103,20 +106,37 @@ def two_by_two(repeats: int = 3000) -> dict[str, float]:
     return {s: float(np.median(t)) for s, t in times.items()}
 
 
-def zero_iterations(problem: qpsolvers.Problem, repeats: int = 2000) -> tuple[float, int]:
-    """Median [s] of ``rnn_solve_problem`` started at its own solution, and its iterations."""
+def zero_iterations(
+    problem: qpsolvers.Problem, rounds: int = 10, repeats: int = 200
+) -> tuple[float, float, int]:
+    """A 0-iteration call: median [s], median ratio to the floor, iterations.
+
+    ``rnn_solve_problem`` started at its own solution, timed in ``rounds``
+    rounds of ``repeats`` calls, each after a floor of as many repeats; the
+    ratio is the median over the rounds of the call's median to the floor's.
+    """
     sol = rnn_solve_problem(problem, eps_abs=1e-9)
     start = {"initvals": sol.x, "init_y": sol.y, "init_z": sol.z, "eps_abs": 1e-9}
     check = rnn_solve_problem(problem, **start)
-    t = timed(lambda: rnn_solve_problem(problem, **start), repeats)
-    return float(np.median(t)), int(check.extras["iterations"])
+    times, ratios = [], []
+    for _ in range(rounds):
+        floor = floor_time(problem, repeats)
+        t = float(np.median(timed(lambda: rnn_solve_problem(problem, **start), repeats)))
+        times.append(t)
+        ratios.append(t / floor)
+    return float(np.median(times)), float(np.median(ratios)), int(check.extras["iterations"])
 
 
-def cold_floor(problems: list[qpsolvers.Problem], passes: int) -> float:
-    """Median [s] over the steps of the floor's work on each step's own data, in order."""
+def cold_floor(problems: list[qpsolvers.Problem], passes: int) -> tuple[float, float]:
+    """The floor's work on each step's own data, in order: median [s] over the
+    steps, and the median over the passes of its ratio to a floor timed just
+    before the pass."""
     x = np.linspace(-1.0, 1.0, problems[0].P.shape[0])
     steps = np.empty((passes, len(problems)))
+    mid = problems[len(problems) // 2]
+    ratios = []
     for p in range(passes):
+        floor = floor_time(mid, 500)
         for k, problem in enumerate(problems):
             P, G = problem.P, problem.G
             start = time.perf_counter()
@@ -124,20 +144,26 @@ def cold_floor(problems: list[qpsolvers.Problem], passes: int) -> float:
             G @ x
             P @ x
             steps[p, k] = time.perf_counter() - start
-    return float(np.median(np.median(steps, axis=0)))
+        ratios.append(float(np.median(steps[p])) / floor)
+    return float(np.median(np.median(steps, axis=0))), float(np.median(ratios))
 
 
-def hot_chain(window, passes: int, in_cache: bool = False) -> tuple[np.ndarray, float]:
-    """Per-step median [s] over ``passes`` of the hot RNN chain, and the worst x error.
+def hot_chain(window, passes: int, in_cache: bool = False) -> tuple[np.ndarray, float, float]:
+    """The hot RNN chain: per-step median [s] over ``passes``, worst x error, ratio.
 
     ``in_cache``: each step's ``P`` and ``G`` are read (summed) just before its
-    timed solve, so the solve finds them in the cache.
+    timed solve, so the solve finds them in the cache. The ratio is the
+    median over the passes of the pass's median step (after the first) to a
+    floor timed just before that pass.
     """
     settings = SOLVERS["rnn"].settings(LEVELS["high"], 10.0)
     refs = [solve_reference(p).solution.x for p in window.problems]
     steps = np.empty((passes, len(window.problems)))
     worst = 0.0
+    mid = window.problems[len(window.problems) // 2]
+    ratios = []
     for p in range(passes):
+        floor = floor_time(mid, 500)
         session = open_session("rnn", window.problems[0], settings)
         starter = WarmStarter(DEFAULT_WARM_MODE, window.layout)
         previous = None
@@ -152,7 +178,8 @@ def hot_chain(window, passes: int, in_cache: bool = False) -> tuple[np.ndarray, 
             err = np.inf if solution.x is None else float(np.max(np.abs(solution.x - refs[k])))
             worst = max(worst, err)
         session.close()
-    return np.median(steps, axis=0), worst
+        ratios.append(float(np.median(steps[p, 1:])) / floor)
+    return np.median(steps, axis=0), worst, float(np.median(ratios))
 
 
 def small_mpc(passes: int) -> dict[str, tuple[int, int, float]]:
@@ -217,41 +244,46 @@ def main(argv: list[str] | None = None) -> int:
     warm_up()
     window = load_window(args.scenario_dir, args.first, args.count)
     mid = window.problems[len(window.problems) // 2]
-    floor = floor_time(mid)
-    print(f"floor (chol 84x84 + G@x + P@x): {floor * 1e6:.1f} us")
+    floors = [floor_time(mid)]
+    print(f"floor (chol 84x84 + G@x + P@x): {floors[0] * 1e6:.1f} us")
     call = two_by_two()
     print(
         f"2x2 call: rnn {call['rnn'] * 1e6:.1f} us, daqp {call['daqp'] * 1e6:.1f} us "
         f"(rnn/daqp {call['rnn'] / call['daqp']:.2f}; target <= 1)"
     )
-    zero, iters = zero_iterations(mid)
-    floor = statistics.median([floor, floor_time(mid)])
+    zero, zero_ratio, iters = zero_iterations(mid)
     print(
         f"0-iteration call (n={mid.q.size}, m={mid.h.size}, {iters} iterations): "
-        f"{zero * 1e6:.1f} us = {zero / floor:.2f} floors (target <= 1)"
+        f"{zero * 1e6:.1f} us = {zero_ratio:.2f} floors (target <= 1)"
     )
-    steps, worst = hot_chain(window, args.passes)
-    floor = statistics.median([floor, floor_time(mid)])
+    steps, worst, hot_ratio = hot_chain(window, args.passes)
+    floors.append(floor_time(mid))
     warm = steps[1:]
     med, p99 = float(np.median(warm)), float(np.percentile(warm, 99))
+    floor = statistics.median(floors)
     print(
         f"hot chain {window.steps[1]}-{window.steps[-1]} at high (after a cold "
         f"{window.steps[0]}: {steps[0] * 1e3:.2f} ms), {args.passes} passes: "
-        f"median {med * 1e3:.3f} ms = {med / floor:.2f} floors (target <= 2.5), "
-        f"p99 {p99 * 1e3:.3f} ms (target < 0.5), {int(np.sum(warm > 5e-4))}/{warm.size} "
-        f"steps over 0.5 ms, worst x error {worst:.1e} (target <= 1e-9)"
+        f"median {med * 1e3:.3f} ms = {hot_ratio:.2f} floors (target <= 2.5), "
+        f"p99 {p99 * 1e3:.3f} ms = {p99 / floor:.1f} floors (target < 0.5 ms), "
+        f"{int(np.sum(warm > 5e-4))}/{warm.size} steps over 0.5 ms, "
+        f"worst x error {worst:.1e} (target <= 1e-9)"
     )
-    cold = cold_floor(window.problems, args.passes)
-    cached, _ = hot_chain(window, args.passes, in_cache=True)
-    floor = statistics.median([floor, floor_time(mid)])
+    cold, cold_ratio = cold_floor(window.problems, args.passes)
+    cached, _, cached_ratio = hot_chain(window, args.passes, in_cache=True)
+    floors.append(floor_time(mid))
     cached_med = float(np.median(cached[1:]))
     print(
         f"beyond the floor: cold floor (the floor's work on each step's own P and G, "
-        f"in order) {cold * 1e6:.1f} us = {cold / floor:.2f} floors; hot median "
-        f"= {med / cold:.2f} cold floors; with each step's P and G in cache: "
-        f"{cached_med * 1e3:.3f} ms = {cached_med / floor:.2f} floors"
+        f"in order) {cold * 1e6:.1f} us = {cold_ratio:.2f} floors; hot median "
+        f"= {hot_ratio / cold_ratio:.2f} cold floors; with each step's P and G in cache: "
+        f"{cached_med * 1e3:.3f} ms = {cached_ratio:.2f} floors"
     )
-    print(f"floor (median of its measurements in this run): {floor * 1e6:.1f} us")
+    print(
+        f"floor (median of the {len(floors)} taken between the parts): "
+        f"{statistics.median(floors) * 1e6:.1f} us, range "
+        f"{min(floors) * 1e6:.1f}-{max(floors) * 1e6:.1f} us"
+    )
     table = small_mpc(args.passes)
     best = min(v[2] for s, v in table.items() if s != "rnn")
     print(f"small MPC set at 1e-6 (shifted geometric mean, {SHIFT * 1e3:g} ms shift):")

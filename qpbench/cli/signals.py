@@ -34,10 +34,53 @@ def _note(signum: int, frame: object) -> None:
     received.append(signum)
 
 
+#: True while the first signal is to raise (between interrupting() and note_only()).
+_raising = False
+#: Delay [s] before a deferred KeyboardInterrupt is raised (see _raise_once).
+_RETRY = 1e-3
+#: The SIGALRM handler before a deferral installed its own (restored by restore()).
+_alarm_saved: list[object] = []
+
+
+def _unraisable(frame: object) -> bool:
+    """True if an exception raised in ``frame`` would be printed and dropped.
+
+    A signal handler runs in whatever Python frame was executing, and a
+    weakref callback's exception is only reported ("Exception ignored in
+    ...") and lost: importlib's module-lock callback (``cb`` in
+    ``_get_module_lock``) runs during every import.
+    """
+    depth = 0
+    while frame is not None and depth < 8:
+        code = frame.f_code  # type: ignore[attr-defined]
+        if code.co_name == "cb" and code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back  # type: ignore[attr-defined]
+        depth += 1
+    return False
+
+
+def _raise_deferred(signum: int, frame: object) -> None:
+    """SIGALRM: raise the KeyboardInterrupt of a signal that came in a callback."""
+    if not _raising:
+        return
+    if _unraisable(frame):
+        signal.setitimer(signal.ITIMER_REAL, _RETRY)
+        return
+    raise KeyboardInterrupt
+
+
 def _raise_once(signum: int, frame: object) -> None:
     first = not received
     received.append(signum)
     if first:
+        if _unraisable(frame):
+            # raised here it would be lost: raise it a moment later, outside
+            if not _alarm_saved:
+                _alarm_saved.append(signal.getsignal(signal.SIGALRM))
+            signal.signal(signal.SIGALRM, _raise_deferred)
+            signal.setitimer(signal.ITIMER_REAL, _RETRY)
+            return
         raise KeyboardInterrupt
 
 
@@ -55,19 +98,32 @@ def save() -> dict[int, object]:
 
 def restore(saved: dict[int, object]) -> None:
     """Give back the handlers of :func:`save`."""
+    global _raising
+    _raising = False
     with contextlib.suppress(ValueError, TypeError):  # not in the main thread
         for sig, handler in saved.items():
             signal.signal(sig, handler)  # type: ignore[arg-type]
+        if _alarm_saved:
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
+            signal.signal(signal.SIGALRM, _alarm_saved.pop())  # type: ignore[arg-type]
     received.clear()
 
 
 def note_only() -> None:
     """From now on, SIGINT and SIGTERM are only noted."""
+    global _raising
+    _raising = False
     _install(_note)
 
 
 def interrupting() -> None:
-    """From now on, the first SIGINT or SIGTERM raises :class:`KeyboardInterrupt`."""
+    """From now on, the first SIGINT or SIGTERM raises :class:`KeyboardInterrupt`.
+
+    One that comes while importlib runs a weakref callback, where a raised
+    exception would be printed and dropped, is raised 1 ms later instead.
+    """
+    global _raising
+    _raising = True
     _install(_raise_once)
 
 
