@@ -82,16 +82,17 @@ takes the chord and its iterates are bitwise those without it; neither does
 a ``P`` bitwise (or numerically) equal to ``P_ref``. On the RHC
 experiment's hot chain (n = 84, 588 rows, one Newton step a call) a chord
 call has no Cholesky of ``P``, no ``L⁻¹`` rows but those of the rows new to
-the Gram set (about 3 a call) and no Gram entries but theirs; what is left is
-the Schur factor, a residual evaluation, ``G dx``, one or two refinement
-steps and the residual after the step (without ``G x``: with ``σ = 0`` the
-slack is updated along the step, ``s - α G dx``, and evaluated exactly again
-every few steps). Measured with cycle counters in an instrumented copy, on
-this 2-core host: ~80 µs a call (median), of which the first residual
-evaluation ~19 µs (every step's ``G``, 395 kB, and ``P`` arrive from memory:
-the same product on data in cache takes ~5 µs), the Newton direction ~42 µs
-(``L⁻¹`` rows and Gram entries of the ~3 rows new to the set ~12, the Schur
-factor ~8, refinement ~9, ``G dx`` ~7) and the residual after the step ~4.
+the Gram set (the 3 equality rows, whose data change every step) and no Gram
+entries but theirs; what is left is the Schur factor, a residual evaluation,
+``G dx``, one refinement step and the residual after the step (without ``G
+x``: with ``σ = 0`` the slack is updated along the step, ``s - α G dx``, and
+evaluated exactly again every few steps). Measured with cycle counters in an
+instrumented copy, at a loaded moment of this 2-core host (hot step 0.12 ms):
+~90 µs a call in the kernel (median), of which the first residual evaluation
+~25 µs (every step's ``G``, 395 kB, and ``P`` arrive from memory: with them
+in cache ~9 µs), the Newton direction ~41 µs (the equality rows' ``L⁻¹`` rows
+and Gram entries ~7, the Schur factor of ~46 rows, LAPACK ``potrf``, ~9, the
+refinement ~5, ``G dx`` ~10) and the residual after the step ~6.
 
 Reference counts: every array passed between compiled functions is normally
 incref'd and decref'd (atomic operations, several hundred a Newton step with
