@@ -174,7 +174,7 @@ def test_warm_up_compiles_what_a_dumped_step_needs() -> None:
     code = f"""
 import json, qpbench, qpsolvers
 from qpbench.solvers import register_solvers, warm_up
-from qpbench.solvers import _rnn_kernel, _rnn_tiny, dnn
+from qpbench.solvers import _rnn_kernel, _rnn_tiny
 register_solvers()
 warm_up()
 kernels = (_rnn_kernel.rnn_converged_call, _rnn_kernel.rnn_newton, _rnn_tiny.rnn_tiny)

@@ -103,7 +103,8 @@ def _backward(L: np.ndarray, k: int, r: np.ndarray, out: np.ndarray) -> None:
 def tiny_scratch_size(n: int, me: int, mi: int) -> int:
     """Float64 entries of :func:`rnn_tiny`'s scratch buffer."""
     k = me + min(mi, n)
-    return n * n + k * n + 2 * k * k + 8 * n + 3 * k + 4 * me + 8 * mi
+    # (the live flags: mi bytes, in whole float64 entries)
+    return n * n + k * n + 2 * k * k + 8 * n + 3 * k + 4 * me + 8 * mi + (mi + 7) // 8
 
 
 @njit(cache=True)
@@ -264,12 +265,13 @@ def _tiny_steps(
     rows, o = buf[o : o + mi], o + mi  # indices of the active rows, as floats
     # the general kernel's residuals, without target, proximal term or scaling
     zeros, o = buf[o : o + n + me + mi], o + n + me + mi
-    ones = buf[o : o + n + me + mi]
+    ones, o = buf[o : o + n + me + mi], o + n + me + mi
+    live = buf[o : o + (mi + 7) // 8].view(np.bool_)[:mi]
+    live[:] = True
     zeros[:] = 0.0
     ones[:] = 1.0
     target = (zeros[:n], zeros[n : n + me], zeros[n + me :])
     unscale = (ones[:n], ones[n : n + me], ones[n + me :], 1.0)
-    live = np.ones(mi, dtype=np.bool_)
     # the start, cleaned as the general kernel cleans it
     for j in range(n):
         v = x[j]
