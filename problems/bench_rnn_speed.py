@@ -26,7 +26,11 @@ parts of the run does not move it:
   floor's arithmetic on each step's own ``P`` and ``G`` in the chain's order,
   so that they come from memory as in the chain; median over the steps) and
   the hot chain again with each step's ``P`` and ``G`` read just before its
-  timed solve (data in cache), both in floors;
+  timed solve (data in cache), both in floors; and one more pass with the
+  compiled kernel's entry timed inside each step, which splits the step
+  into the kernel and the Python around it (the session, input checks,
+  start arrays, the ``Solution``; the timer around the kernel adds about
+  0.1 µs);
 - the small MPC set (:mod:`small_mpc`, 16-400 variables) at 1e-6: solved
   count and shifted geometric mean (1 ms shift) of every solver, each problem
   timed as the median of ``--passes`` cold calls after one warm-up call of
@@ -39,12 +43,13 @@ parts of the run does not move it:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import statistics
 import sys
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 # qpbench before numpy: single-threaded BLAS, as in the benchmark's workers
@@ -55,6 +60,7 @@ import numpy as np
 import qpsolvers
 from small_mpc import small_mpc_set
 
+import qpbench.solvers.rnn as rnn_module
 from qpbench.bench.hot_vs_cold import load_window
 from qpbench.report.stats import shifted_geometric_mean
 from qpbench.sessions import WarmStarter, open_session
@@ -182,6 +188,45 @@ def hot_chain(window, passes: int, in_cache: bool = False) -> tuple[np.ndarray, 
     return np.median(steps, axis=0), worst, float(np.median(ratios))
 
 
+@contextlib.contextmanager
+def kernel_timer() -> Iterator[list[float]]:
+    """Time every call of the compiled kernel's entry [s] into the yielded list."""
+    kernel = rnn_module.rnn_converged_call
+    calls: list[float] = []
+
+    def timed_kernel(*args: object) -> None:
+        start = time.perf_counter()
+        kernel(*args)
+        calls.append(time.perf_counter() - start)
+
+    rnn_module.rnn_converged_call = timed_kernel
+    try:
+        yield calls
+    finally:
+        rnn_module.rnn_converged_call = kernel
+
+
+def kernel_share(window) -> tuple[float, float]:
+    """One hot pass split: median [s] over the steps after the first of the
+    kernel's time in the step and of the rest (the Python around it)."""
+    settings = SOLVERS["rnn"].settings(LEVELS["high"], 10.0)
+    session = open_session("rnn", window.problems[0], settings)
+    starter = WarmStarter(DEFAULT_WARM_MODE, window.layout)
+    previous = None
+    kernel, rest = [], []
+    with kernel_timer() as calls:
+        for k, problem in enumerate(window.problems):
+            warm = starter(previous, problem)
+            calls.clear()
+            solution = session.solve(problem, warm)
+            previous = solution if solution.found else None
+            if k > 0:
+                kernel.append(sum(calls))
+                rest.append(session.timing.step - sum(calls))
+    session.close()
+    return float(np.median(kernel)), float(np.median(rest))
+
+
 def small_mpc(passes: int) -> dict[str, tuple[int, int, float]]:
     """Per solver: ``(solved, total, shifted geometric mean [s])`` on the small MPC set."""
     problems = list(small_mpc_set())
@@ -278,6 +323,13 @@ def main(argv: list[str] | None = None) -> int:
         f"in order) {cold * 1e6:.1f} us = {cold_ratio:.2f} floors; hot median "
         f"= {hot_ratio / cold_ratio:.2f} cold floors; with each step's P and G in cache: "
         f"{cached_med * 1e3:.3f} ms = {cached_ratio:.2f} floors"
+    )
+    in_kernel, outside = kernel_share(window)
+    floors.append(floor_time(mid))
+    print(
+        f"the hot step split (one more pass): kernel {in_kernel * 1e6:.1f} us = "
+        f"{in_kernel / floors[-1]:.2f} floors, Python around it {outside * 1e6:.1f} us "
+        f"= {outside / floors[-1]:.2f} floors (a floor timed next to it)"
     )
     print(
         f"floor (median of the {len(floors)} taken between the parts): "
