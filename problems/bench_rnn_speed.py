@@ -206,9 +206,11 @@ def kernel_timer() -> Iterator[list[float]]:
         rnn_module.rnn_converged_call = kernel
 
 
-def kernel_share(window) -> tuple[float, float]:
+def kernel_share(window) -> tuple[float, float, float]:
     """One hot pass split: median [s] over the steps after the first of the
-    kernel's time in the step and of the rest (the Python around it)."""
+    kernel's time in the step and of the rest (the Python around it), and a
+    floor [s] timed just before the pass."""
+    floor = floor_time(window.problems[len(window.problems) // 2], 500)
     settings = SOLVERS["rnn"].settings(LEVELS["high"], 10.0)
     session = open_session("rnn", window.problems[0], settings)
     starter = WarmStarter(DEFAULT_WARM_MODE, window.layout)
@@ -224,7 +226,7 @@ def kernel_share(window) -> tuple[float, float]:
                 kernel.append(sum(calls))
                 rest.append(session.timing.step - sum(calls))
     session.close()
-    return float(np.median(kernel)), float(np.median(rest))
+    return float(np.median(kernel)), float(np.median(rest)), floor
 
 
 def small_mpc(passes: int) -> dict[str, tuple[int, int, float]]:
@@ -324,12 +326,11 @@ def main(argv: list[str] | None = None) -> int:
         f"= {hot_ratio / cold_ratio:.2f} cold floors; with each step's P and G in cache: "
         f"{cached_med * 1e3:.3f} ms = {cached_ratio:.2f} floors"
     )
-    in_kernel, outside = kernel_share(window)
-    floors.append(floor_time(mid))
+    in_kernel, outside, split_floor = kernel_share(window)
     print(
         f"the hot step split (one more pass): kernel {in_kernel * 1e6:.1f} us = "
-        f"{in_kernel / floors[-1]:.2f} floors, Python around it {outside * 1e6:.1f} us "
-        f"= {outside / floors[-1]:.2f} floors (a floor timed next to it)"
+        f"{in_kernel / split_floor:.2f} floors, Python around it {outside * 1e6:.1f} us "
+        f"= {outside / split_floor:.2f} floors (a floor timed just before the pass)"
     )
     print(
         f"floor (median of the {len(floors)} taken between the parts): "
