@@ -28,9 +28,9 @@ parts of the run does not move it:
   the hot chain again with each step's ``P`` and ``G`` read just before its
   timed solve (data in cache), both in floors; and one more pass with the
   compiled kernel's entry timed inside each step, which splits the step
-  into the kernel and the Python around it (the session, input checks,
-  start arrays, the ``Solution``; the timer around the kernel adds about
-  0.1 µs);
+  into the kernel (with numba's dispatch of its arguments, about 2 µs) and
+  the Python around it (the session, input checks, start arrays, the
+  ``Solution``; the timer around the kernel adds about 0.1 µs);
 - the small MPC set (:mod:`small_mpc`, 16-400 variables) at 1e-6: solved
   count and shifted geometric mean (1 ms shift) of every solver, each problem
   timed as the median of ``--passes`` cold calls after one warm-up call of
