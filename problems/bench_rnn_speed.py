@@ -154,15 +154,37 @@ def cold_floor(problems: list[qpsolvers.Problem], passes: int) -> tuple[float, f
     return float(np.median(np.median(steps, axis=0))), float(np.median(ratios))
 
 
+def hot_pass(window, in_cache: bool = False) -> Iterator[tuple[float, qpsolvers.Solution]]:
+    """One pass of the hot RNN chain at ``high``: ``(step time [s], solution)`` a step.
+
+    Each step is warm-started from the previous one in one session.
+    ``in_cache``: each step's ``P`` and ``G`` are read (summed) just before its
+    timed solve, so the solve finds them in the cache.
+    """
+    settings = SOLVERS["rnn"].settings(LEVELS["high"], 10.0)
+    session = open_session("rnn", window.problems[0], settings)
+    starter = WarmStarter(DEFAULT_WARM_MODE, window.layout)
+    previous = None
+    try:
+        for problem in window.problems:
+            warm = starter(previous, problem)
+            if in_cache:
+                problem.P.sum()
+                problem.G.sum()
+            solution = session.solve(problem, warm)
+            previous = solution if solution.found else None
+            yield session.timing.step, solution
+    finally:
+        session.close()
+
+
 def hot_chain(window, passes: int, in_cache: bool = False) -> tuple[np.ndarray, float, float]:
     """The hot RNN chain: per-step median [s] over ``passes``, worst x error, ratio.
 
-    ``in_cache``: each step's ``P`` and ``G`` are read (summed) just before its
-    timed solve, so the solve finds them in the cache. The ratio is the
-    median over the passes of the pass's median step (after the first) to a
-    floor timed just before that pass.
+    ``in_cache``: as in :func:`hot_pass`. The ratio is the median over the
+    passes of the pass's median step (after the first) to a floor timed just
+    before that pass.
     """
-    settings = SOLVERS["rnn"].settings(LEVELS["high"], 10.0)
     refs = [solve_reference(p).solution.x for p in window.problems]
     steps = np.empty((passes, len(window.problems)))
     worst = 0.0
@@ -170,20 +192,10 @@ def hot_chain(window, passes: int, in_cache: bool = False) -> tuple[np.ndarray, 
     ratios = []
     for p in range(passes):
         floor = floor_time(mid, 500)
-        session = open_session("rnn", window.problems[0], settings)
-        starter = WarmStarter(DEFAULT_WARM_MODE, window.layout)
-        previous = None
-        for k, problem in enumerate(window.problems):
-            warm = starter(previous, problem)
-            if in_cache:
-                problem.P.sum()
-                problem.G.sum()
-            solution = session.solve(problem, warm)
-            steps[p, k] = session.timing.step
-            previous = solution if solution.found else None
+        for k, (step, solution) in enumerate(hot_pass(window, in_cache)):
+            steps[p, k] = step
             err = np.inf if solution.x is None else float(np.max(np.abs(solution.x - refs[k])))
             worst = max(worst, err)
-        session.close()
         ratios.append(float(np.median(steps[p, 1:])) / floor)
     return np.median(steps, axis=0), worst, float(np.median(ratios))
 
@@ -211,21 +223,13 @@ def kernel_share(window) -> tuple[float, float, float]:
     kernel's time in the step and of the rest (the Python around it), and a
     floor [s] timed just before the pass."""
     floor = floor_time(window.problems[len(window.problems) // 2], 500)
-    settings = SOLVERS["rnn"].settings(LEVELS["high"], 10.0)
-    session = open_session("rnn", window.problems[0], settings)
-    starter = WarmStarter(DEFAULT_WARM_MODE, window.layout)
-    previous = None
     kernel, rest = [], []
     with kernel_timer() as calls:
-        for k, problem in enumerate(window.problems):
-            warm = starter(previous, problem)
-            calls.clear()
-            solution = session.solve(problem, warm)
-            previous = solution if solution.found else None
+        for k, (step, _) in enumerate(hot_pass(window)):
             if k > 0:
                 kernel.append(sum(calls))
-                rest.append(session.timing.step - sum(calls))
-    session.close()
+                rest.append(step - sum(calls))
+            calls.clear()
     return float(np.median(kernel)), float(np.median(rest)), floor
 
 

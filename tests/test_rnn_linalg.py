@@ -20,7 +20,6 @@ from qpbench.solvers._rnn_kernel import (
 )
 from qpbench.solvers.rnn import RNNWorkspace, to_dense
 
-from .solver_fixtures import random_qp
 from .test_rnn_chord import _chain, _general_kernel  # noqa: F401  (autouse fixture)
 
 
@@ -96,8 +95,17 @@ def test_chord_rows_of_the_cache_are_the_factors_rows() -> None:
 
 
 def test_no_chord_without_kept_cache() -> None:
-    """A call without a kept cache never has the inverse at hand (it factors afresh)."""
+    """A call without a kept cache never has the inverse at hand (it factors afresh).
+
+    The same chain as above, whose steps take the chord when the cache is kept.
+    """
     workspace = RNNWorkspace({"eps_abs": 1e-10, "reuse_factors": False})
-    for problem in (random_qp(30, 2, 40, seed=s) for s in range(3)):
-        assert workspace.solve(problem).found
+    previous = None
+    for problem in _chain(6, 1e-6):
+        if previous is None:
+            previous = workspace.solve(problem)
+        else:
+            previous = workspace.solve(problem, previous.x, (previous.y, previous.z, None))
+        assert previous.found
         assert workspace._cache[C_CHORD][CH_LINV] == 0.0
+        assert workspace._cache[C_CHORD][CH_ACTIVE] == 0.0

@@ -34,8 +34,6 @@ def _note(signum: int, frame: object) -> None:
     received.append(signum)
 
 
-#: True while the first signal is to raise (between interrupting() and note_only()).
-_raising = False
 #: Delay [s] before a deferred KeyboardInterrupt is raised (see _raise_once).
 _RETRY = 1e-3
 #: The SIGALRM handler before a deferral installed its own (restored by restore()).
@@ -61,8 +59,9 @@ def _unraisable(frame: object) -> bool:
 
 
 def _raise_deferred(signum: int, frame: object) -> None:
-    """SIGALRM: raise the KeyboardInterrupt of a signal that came in a callback."""
-    if not _raising:
+    """SIGALRM: raise the KeyboardInterrupt of a signal that came in a callback
+    (unless the handlers have changed since: the cleanup only notes signals)."""
+    if signal.getsignal(signal.SIGINT) is not _raise_once:
         return
     if _unraisable(frame):
         signal.setitimer(signal.ITIMER_REAL, _RETRY)
@@ -98,8 +97,6 @@ def save() -> dict[int, object]:
 
 def restore(saved: dict[int, object]) -> None:
     """Give back the handlers of :func:`save`."""
-    global _raising
-    _raising = False
     with contextlib.suppress(ValueError, TypeError):  # not in the main thread
         for sig, handler in saved.items():
             signal.signal(sig, handler)  # type: ignore[arg-type]
@@ -111,8 +108,6 @@ def restore(saved: dict[int, object]) -> None:
 
 def note_only() -> None:
     """From now on, SIGINT and SIGTERM are only noted."""
-    global _raising
-    _raising = False
     _install(_note)
 
 
@@ -122,8 +117,6 @@ def interrupting() -> None:
     One that comes while importlib runs a weakref callback, where a raised
     exception would be printed and dropped, is raised 1 ms later instead.
     """
-    global _raising
-    _raising = True
     _install(_raise_once)
 
 

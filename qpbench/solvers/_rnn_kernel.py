@@ -800,9 +800,10 @@ def _start_call(A: np.ndarray, G: np.ndarray, cache: tuple, resumed: bool) -> No
 def _add_rows(A: np.ndarray, G: np.ndarray, rows: np.ndarray, k: int, cache: tuple) -> None:
     """Make the Gram entries of the rows ``rows[:k]`` (of ``[A; G]``) available.
 
-    Computes ``L⁻¹`` of the rows that have none (one block triangular solve)
-    and the Gram entries between each new row and every row already in the
-    set (one matrix product), then adds the new rows to the set.
+    Computes ``L⁻¹`` of the rows that have none (from the explicit inverse
+    when it is at hand, else one block triangular solve) and the Gram entries
+    between each new row and every row already in the set or new before it
+    (reassociated dot products), then adds the new rows to the set.
     """
     L = cache[C_L]
     V = cache[C_V]
